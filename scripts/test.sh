@@ -1,0 +1,9 @@
+#!/usr/bin/env bash
+# The whole test suite: lint, format check, tests.
+set -euo pipefail
+source "$(dirname "${BASH_SOURCE[0]}")/setup-env.sh"
+cd "$root"
+export OMP_NUM_THREADS="${OMP_NUM_THREADS:-1}"
+ruff check src tests benchmarks
+ruff format --check src tests benchmarks
+python -m pytest tests "$@"

@@ -1,0 +1,113 @@
+"""Input checks and data access shared by the baselines."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from dkmp.data import Demonstration, stack_landmarks
+from dkmp.errors import InputError
+from dkmp.landmarks import LANDMARK_NAMES, compute_features, validate_landmarks
+from dkmp.promp import phase_from_time, resample
+
+#: Index of the grasping point ``p_grasp`` in a (5, 3) landmark array.
+GRASP = LANDMARK_NAMES.index("grasp")
+
+#: Smallest useful number of trajectory samples (start and end).
+MIN_STEPS = 2
+
+
+def check_demos(demos: object, what: str, allow_empty: bool = False) -> list[Demonstration]:
+    """Return ``demos`` as a list after checking it holds :class:`Demonstration` objects."""
+    if isinstance(demos, Demonstration) or not isinstance(demos, Sequence):
+        raise InputError(f"{what}: expected a list of Demonstration, got {type(demos).__name__}")
+    out = list(demos)
+    if not out and not allow_empty:
+        raise InputError(f"{what}: expected at least one demonstration, got an empty list")
+    for i, d in enumerate(out):
+        if not isinstance(d, Demonstration):
+            raise InputError(f"{what}[{i}]: expected a Demonstration, got {type(d).__name__}")
+    return out
+
+
+def check_n_steps(n_steps: object) -> int:
+    """``n_steps`` as an int >= 2."""
+    if isinstance(n_steps, bool) or not isinstance(n_steps, int | np.integer):
+        raise InputError(f"n_steps: expected an integer >= {MIN_STEPS}, got {n_steps!r}")
+    if n_steps < MIN_STEPS:
+        raise InputError(f"n_steps: expected an integer >= {MIN_STEPS}, got {n_steps}")
+    return int(n_steps)
+
+
+def phases(n_steps: int) -> np.ndarray:
+    """The evaluation phases ``linspace(0, 1, n_steps)``, shape (n_steps,)."""
+    return np.linspace(0.0, 1.0, n_steps)
+
+
+def demonstrated(demos: Sequence[Demonstration], n_steps: int) -> np.ndarray:
+    """Demonstrated trajectories resampled at ``n_steps`` phases, shape (N, n_steps, 3)."""
+    return np.stack([resample(d.time, d.positions, n_steps) for d in demos])
+
+
+def flat_features(demos: Sequence[Demonstration], what: str) -> np.ndarray:
+    """The 21 numbers of Eq. 1 per demonstration, shape (N, 21); landmarks are validated."""
+    try:
+        feats = compute_features(stack_landmarks(demos))
+    except InputError as exc:
+        raise InputError(f"{what}: {exc}") from None
+    return feats.reshape(len(demos), -1)
+
+
+def grasp_points(demos: Sequence[Demonstration]) -> np.ndarray:
+    """``p_grasp`` of each demonstration, shape (N, 3); landmarks are validated."""
+    return validate_landmarks(stack_landmarks(demos), what="demos landmarks")[:, GRASP]
+
+
+def trajectory_lists(
+    demos: Sequence[Demonstration],
+) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Copies of the positions (T_i, 3) and times (T_i,) of each demonstration, for the ProMP."""
+    return (
+        [np.array(d.positions, dtype=float) for d in demos],
+        [np.array(d.time, dtype=float) for d in demos],
+    )
+
+
+def check_times(demos: Sequence[Demonstration], what: str) -> None:
+    """Raise :class:`InputError` naming the demonstration if its time axis is unusable."""
+    for i, d in enumerate(demos):
+        try:
+            phase_from_time(d.time)
+        except InputError as exc:
+            raise InputError(f"{what}[{i}].{exc}") from None
+        if np.shape(d.positions) != (np.size(d.time), 3):
+            raise InputError(
+                f"{what}[{i}].positions: expected shape ({np.size(d.time)}, 3) like its time, "
+                f"got {np.shape(d.positions)}"
+            )
+
+
+class Standardizer:
+    """Feature standardisation with training statistics (zero mean, unit variance).
+
+    A feature that is constant over the training set (standard deviation below
+    :data:`MIN_FEATURE_STD`) is only centred, so it cannot blow up at prediction time.
+    """
+
+    #: Smallest standard deviation (metres) treated as a varying feature: 1 µm.
+    MIN_FEATURE_STD = 1e-6
+
+    def __init__(self, mean: np.ndarray, scale: np.ndarray) -> None:
+        self.mean = np.array(mean, dtype=float)
+        self.scale = np.array(scale, dtype=float)
+
+    @classmethod
+    def fit(cls, x: np.ndarray) -> Standardizer:
+        """Statistics of ``x`` of shape (N, F)."""
+        std = x.std(axis=0)
+        return cls(x.mean(axis=0), np.where(std < cls.MIN_FEATURE_STD, 1.0, std))
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        """Standardised copy of ``x`` (N, F)."""
+        return (x - self.mean) / self.scale

@@ -1,0 +1,341 @@
+"""The paper's metrics (Eq. 3, Eq. 4, the direction rating), Table-I tables and Fig.-4 plots.
+
+Errors are computed in metres and reported in millimetres.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import os
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from dkmp._io import atomic_path, write_text
+from dkmp.data import CLASSES, Demonstration
+from dkmp.errors import InputError
+from dkmp.landmarks import LANDMARK_NAMES
+from dkmp.promp import resample
+
+GRASP = LANDMARK_NAMES.index("grasp")
+MM = 1000.0
+#: Colours of Fig. 4: left red, middle yellow, right blue.
+CLASS_COLOURS = {"left": "#d62728", "middle": "#e6b800", "right": "#1f77b4"}
+
+
+def _check_pair(pred: np.ndarray, true: np.ndarray, ndim: int, what: str) -> None:
+    if pred.shape != true.shape or pred.ndim != ndim or pred.shape[-1] != 3:
+        raise InputError(
+            f"{what}: predicted and demonstrated arrays must have the same shape "
+            f"({'(N, 3)' if ndim == 2 else '(N, T, 3)'}), got {pred.shape} and {true.shape}"
+        )
+
+
+def endpoint_errors(pred: np.ndarray, true: np.ndarray) -> np.ndarray:
+    """Euclidean endpoint distances of Eq. 3, one per case.
+
+    Parameters
+    ----------
+    pred, true : ndarray, shape (N, 3)
+
+    Returns
+    -------
+    ndarray, shape (N,)
+        ``|p_end,p,i - p_end,d,i|``; Eq. 3's ``p`` is their mean.
+    """
+    pred, true = np.asarray(pred, float), np.asarray(true, float)
+    _check_pair(pred, true, 2, "endpoints")
+    return np.linalg.norm(pred - true, axis=-1)
+
+
+def trajectory_errors(pred: np.ndarray, true: np.ndarray) -> np.ndarray:
+    """Euclidean point distances of Eq. 4 for trajectories at the same phases.
+
+    Parameters
+    ----------
+    pred, true : ndarray, shape (N, T, 3)
+
+    Returns
+    -------
+    ndarray, shape (N, T)
+        Eq. 4's ``τ`` is their mean over all N·T points.
+    """
+    pred, true = np.asarray(pred, float), np.asarray(true, float)
+    _check_pair(pred, true, 3, "trajectories")
+    return np.linalg.norm(pred - true, axis=-1)
+
+
+@dataclass(frozen=True)
+class DirectionRule:
+    """When a retraction goes the way the paper prescribes (Sec. III.D).
+
+    With ``d`` the retraction's displacement (end point minus grasp point), a retraction
+    succeeds when it is
+
+    * cranial: ``d_y >= min_cranial`` (towards the back, tensioning the dissection line),
+    * ventral: ``d_z >= min_ventral`` (lifting the gallbladder off the liver bed),
+    * lateral in the sense of the class of the next dissection point: a *left* next point
+      needs a pull to the right, ``d_x >= lateral``; a *right* one a pull to the left,
+      ``d_x <= -lateral``; a *middle* one a pull towards the middle, ``|d_x| < lateral``.
+
+    In the paper a medical expert rated the plotted trajectories; this rule makes that rating
+    reproducible.  Thresholds are in metres.
+    """
+
+    min_cranial: float = 0.005
+    min_ventral: float = 0.005
+    lateral: float = 0.010
+
+    def rate(self, grasp: np.ndarray, end: np.ndarray, next_classes: Sequence[str]) -> np.ndarray:
+        """Success per case.
+
+        Parameters
+        ----------
+        grasp, end : ndarray, shape (N, 3)
+        next_classes : sequence of str, length N
+
+        Returns
+        -------
+        ndarray of bool, shape (N,)
+        """
+        grasp, end = np.asarray(grasp, float), np.asarray(end, float)
+        _check_pair(end, grasp, 2, "grasp/end points")
+        classes = np.asarray(next_classes)
+        if classes.shape != (grasp.shape[0],) or not np.isin(classes, CLASSES).all():
+            raise InputError(
+                f"next_classes: expected {grasp.shape[0]} values from {', '.join(CLASSES)}"
+            )
+        d = end - grasp
+        lateral_ok = np.where(
+            classes == "left",
+            d[:, 0] >= self.lateral,
+            np.where(classes == "right", d[:, 0] <= -self.lateral, np.abs(d[:, 0]) < self.lateral),
+        )
+        return (d[:, 1] >= self.min_cranial) & (d[:, 2] >= self.min_ventral) & lateral_ok
+
+
+@dataclass(frozen=True)
+class Metrics:
+    """Table-I metrics of one method in one setting (millimetres, rate in 0..1)."""
+
+    n: int
+    endpoint_mm: float
+    endpoint_std_mm: float
+    trajectory_mm: float
+    trajectory_std_mm: float
+    success_rate: float
+    demo_success_rate: float
+
+    def to_dict(self) -> dict[str, float]:
+        return asdict(self)
+
+    def cell(self) -> str:
+        """``p ± σ_p / τ ± σ_τ`` as in Table I."""
+        return (
+            f"{self.endpoint_mm:.1f} ± {self.endpoint_std_mm:.1f} / "
+            f"{self.trajectory_mm:.1f} ± {self.trajectory_std_mm:.1f}"
+        )
+
+
+def demonstrated_trajectories(demos: Sequence[Demonstration], n_steps: int) -> np.ndarray:
+    """Demonstrations resampled at ``n_steps`` equally spaced phases, shape (N, n_steps, 3)."""
+    return np.stack([resample(d.time, d.positions, n_steps) for d in demos])
+
+
+def evaluate_trajectories(
+    pred: np.ndarray, demos: Sequence[Demonstration], rule: DirectionRule = DirectionRule()
+) -> Metrics:
+    """Compare predicted trajectories with the demonstrations of the same scenes.
+
+    Parameters
+    ----------
+    pred : ndarray, shape (N, T, 3)
+        Predicted positions at phases ``linspace(0, 1, T)``.
+    demos : sequence of Demonstration, length N
+
+    Returns
+    -------
+    Metrics
+        Eq. 3 (endpoint: mean and std over cases), Eq. 4 (trajectory: mean and std over all
+        points), the direction success rate of the predictions, and — as a check of the data —
+        that of the demonstrations themselves.
+    """
+    pred = np.asarray(pred, float)
+    if pred.ndim != 3 or pred.shape[0] != len(demos):
+        raise InputError(f"pred: expected shape ({len(demos)}, T, 3), got {pred.shape}")
+    true = demonstrated_trajectories(demos, pred.shape[1])
+    e_end = endpoint_errors(pred[:, -1], true[:, -1])
+    e_traj = trajectory_errors(pred, true)
+    grasp = np.stack([d.landmarks[GRASP] for d in demos])
+    classes = [d.next_class for d in demos]
+    ok = rule.rate(grasp, pred[:, -1], classes)
+    demo_ok = rule.rate(grasp, true[:, -1], classes)
+    return Metrics(
+        n=len(demos),
+        endpoint_mm=float(e_end.mean() * MM),
+        endpoint_std_mm=float(e_end.std() * MM),
+        trajectory_mm=float(e_traj.mean() * MM),
+        trajectory_std_mm=float(e_traj.std() * MM),
+        success_rate=float(ok.mean()),
+        demo_success_rate=float(demo_ok.mean()),
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+# Tables
+
+
+@dataclass(frozen=True)
+class TableRow:
+    evaluated_on: str
+    trained_on: str
+    method: str
+    metrics: Metrics
+
+
+_HEADER = (
+    "Evaluated on",
+    "Trained on",
+    "Method",
+    "Endpoint / trajectory acc. p ± σp / τ ± στ (mm)",
+    "Direction success",
+)
+
+
+def markdown_table(rows: Sequence[TableRow]) -> str:
+    """Table I as markdown."""
+    lines = ["| " + " | ".join(_HEADER) + " |", "|" + "---|" * len(_HEADER)]
+    for r in rows:
+        lines.append(
+            f"| {r.evaluated_on} | {r.trained_on} | {r.method} | {r.metrics.cell()} | "
+            f"{100 * r.metrics.success_rate:.0f} % ({r.metrics.n}) |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def csv_table(rows: Sequence[TableRow]) -> str:
+    """Table I as CSV with one column per number."""
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(
+        [
+            "evaluated_on",
+            "trained_on",
+            "method",
+            "n",
+            "endpoint_mm",
+            "endpoint_std_mm",
+            "trajectory_mm",
+            "trajectory_std_mm",
+            "success_rate",
+            "demo_success_rate",
+        ]
+    )
+    for r in rows:
+        m = r.metrics
+        w.writerow(
+            [r.evaluated_on, r.trained_on, r.method, m.n]
+            + [
+                f"{v:.4f}"
+                for v in (
+                    m.endpoint_mm,
+                    m.endpoint_std_mm,
+                    m.trajectory_mm,
+                    m.trajectory_std_mm,
+                    m.success_rate,
+                    m.demo_success_rate,
+                )
+            ]
+        )
+    return buf.getvalue()
+
+
+def write_tables(rows: Sequence[TableRow], stem: str | os.PathLike, force: bool = False) -> None:
+    """Write ``<stem>.md`` and ``<stem>.csv``."""
+    write_text(f"{stem}.md", markdown_table(rows), force=force)
+    write_text(f"{stem}.csv", csv_table(rows), force=force)
+
+
+# ---------------------------------------------------------------------------------------------
+# Figure
+
+
+def plot_top_view(
+    demos: Sequence[Demonstration],
+    pred: np.ndarray,
+    path: str | os.PathLike,
+    title: str = "",
+    force: bool = False,
+) -> None:
+    """Fig.-4-style view from above: dissection lines, demonstrated (dashed) and predicted
+    (solid) trajectories coloured by the class of the next dissection point.
+
+    Parameters
+    ----------
+    demos : sequence of Demonstration, length N
+    pred : ndarray, shape (N, T, 3)
+    path : path-like
+        PNG file to write (atomically).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
+
+    pred = np.asarray(pred, float)
+    if pred.ndim != 3 or pred.shape[0] != len(demos):
+        raise InputError(f"pred: expected shape ({len(demos)}, T, 3), got {pred.shape}")
+    fig, ax = plt.subplots(figsize=(5.5, 5.0), dpi=150)
+    for d, p in zip(demos, pred):
+        colour = CLASS_COLOURS[d.next_class]
+        lm = d.landmarks * MM
+        ax.plot(lm[1:3, 0], lm[1:3, 1], color="0.55", lw=3, alpha=0.25, solid_capstyle="round")
+        ax.plot(
+            d.positions[:, 0] * MM, d.positions[:, 1] * MM, "--", color=colour, lw=0.8, alpha=0.6
+        )
+        ax.plot(p[:, 0] * MM, p[:, 1] * MM, "-", color=colour, lw=1.4)
+        ax.plot(lm[3, 0], lm[3, 1], "x", color=colour, ms=4)
+        ax.plot(lm[4, 0], lm[4, 1], "o", color="k", ms=2)
+    handles = [
+        Line2D([], [], color=c, lw=2, label=f"next point {k}") for k, c in CLASS_COLOURS.items()
+    ]
+    handles += [
+        Line2D([], [], color="k", ls="--", lw=1, label="demonstrated"),
+        Line2D([], [], color="k", lw=1.5, label="predicted"),
+        Line2D([], [], color="0.55", lw=3, alpha=0.4, label="dissection line"),
+    ]
+    ax.legend(handles=handles, fontsize=7, loc="best")
+    ax.set_xlabel("x, lateral (mm)")
+    ax.set_ylabel("y, cranial (mm)")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_title(title or "Retractions, view from above", fontsize=9)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    with atomic_path(path, force=force) as tmp:
+        fig.savefig(tmp, format="png")
+    plt.close(fig)
+
+
+def plot_training_curve(history: dict, path: str | os.PathLike, force: bool = False) -> None:
+    """Training and validation loss per epoch (log scale), with the selected epoch marked."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5, 3.2), dpi=150)
+    ax.semilogy(history["train_loss"], label="train")
+    ax.semilogy(history["val_loss"], label="validation")
+    if history.get("best_epoch", -1) >= 0:
+        ax.axvline(history["best_epoch"], color="k", ls=":", lw=1, label="selected epoch")
+    ax.set_xlabel("epoch")
+    ax.set_ylabel("MSE (standardized)")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    with atomic_path(path, force=force) as tmp:
+        fig.savefig(tmp, format="png")
+    plt.close(fig)

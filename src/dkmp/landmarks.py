@@ -1,0 +1,260 @@
+"""The five surgical landmarks and the seven interpretable feature vectors of Eq. 1.
+
+Coordinates are metres in the world frame of the paper: x lateral (towards the *right* end of
+the dissection line), y cranial (backwards), z ventral (up).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from dkmp.errors import InputError
+
+#: Landmark names in the order used by every (..., 5, 3) array in dkmp.
+LANDMARK_NAMES: tuple[str, ...] = ("start", "left", "right", "next", "grasp")
+
+#: What each landmark is, in the surgeon's words (paper, Sec. II.A).
+LANDMARK_DESCRIPTIONS: dict[str, str] = {
+    "start": "lowest point of the liver bed",
+    "left": "left-most point of the dissection line",
+    "right": "right-most point of the dissection line",
+    "next": "next dissection point (tip of the surgeon's instrument)",
+    "grasp": "grasping point (centre of the grasper tip)",
+}
+
+#: Eq. 1 as a (7, 5) matrix acting on the stacked landmarks: f = D @ p.  Row k is feature f_{k+1}.
+_FEATURE_OPERATOR = np.array(
+    [
+        # start left right next grasp
+        [-1, 1, 0, 0, 0],  # f1 = p_left  - p_start
+        [-1, 0, 1, 0, 0],  # f2 = p_right - p_start
+        [-1, 0, 0, 1, 0],  # f3 = p_next  - p_start
+        [-1, 0, 0, 0, 1],  # f4 = p_grasp - p_start
+        [0, 1, 0, -1, 0],  # f5 = p_left  - p_next
+        [0, 0, 1, -1, 0],  # f6 = p_right - p_next
+        [0, 0, 0, -1, 1],  # f7 = p_grasp - p_next
+    ],
+    dtype=float,
+)
+_FEATURE_OPERATOR.setflags(write=False)
+
+#: Short machine names of the seven features (rows of the (7, 3) matrix).
+FEATURE_NAMES: tuple[str, ...] = (
+    "left_from_start",
+    "right_from_start",
+    "next_from_start",
+    "grasp_from_start",
+    "left_from_next",
+    "right_from_next",
+    "grasp_from_next",
+)
+
+#: What each feature tells a surgeon (paper, Sec. II.A).
+FEATURE_DESCRIPTIONS: dict[str, str] = {
+    "left_from_start": "f1: left end of the dissection line, seen from the lowest liver-bed point "
+    "(dissection progress)",
+    "right_from_start": "f2: right end of the dissection line, seen from the lowest liver-bed "
+    "point (dissection progress)",
+    "next_from_start": "f3: next dissection point, seen from the lowest liver-bed point "
+    "(dissection progress)",
+    "grasp_from_start": "f4: grasping point, seen from the lowest liver-bed point "
+    "(dissection progress)",
+    "left_from_next": "f5: left end of the dissection line, seen from the next dissection point "
+    "(where on the line the next cut is)",
+    "right_from_next": "f6: right end of the dissection line, seen from the next dissection point "
+    "(where on the line the next cut is)",
+    "grasp_from_next": "f7: grasping point, seen from the next dissection point "
+    "(current tension at the dissection line)",
+}
+
+
+@dataclass(frozen=True)
+class LandmarkLimits:
+    """Plausibility limits used when validating landmarks.
+
+    Parameters
+    ----------
+    min_dissection_line : float
+        Smallest allowed distance between ``left`` and ``right`` in metres; closer ends make the
+        dissection line (and so features f5, f6) degenerate.
+    max_extent : float
+        Largest allowed distance in metres of any landmark from the centroid of the other four;
+        a landmark farther away lies outside any surgical workspace (usually a mis-click).
+    """
+
+    min_dissection_line: float = 0.005
+    max_extent: float = 0.30
+
+    def __post_init__(self) -> None:
+        if not (self.min_dissection_line >= 0 and np.isfinite(self.min_dissection_line)):
+            raise InputError(f"min_dissection_line must be >= 0, got {self.min_dissection_line}")
+        if not (self.max_extent > 0 and np.isfinite(self.max_extent)):
+            raise InputError(f"max_extent must be > 0, got {self.max_extent}")
+
+
+DEFAULT_LIMITS = LandmarkLimits()
+
+
+def validate_landmarks(
+    points: np.ndarray, limits: LandmarkLimits = DEFAULT_LIMITS, what: str = "landmarks"
+) -> np.ndarray:
+    """Check landmark arrays and return them as a new float array.
+
+    Parameters
+    ----------
+    points : array_like, shape (5, 3) or (N, 5, 3)
+        Landmarks in the order of :data:`LANDMARK_NAMES`, metres.
+    limits : LandmarkLimits
+        Plausibility limits.
+    what : str
+        Name of the input, used in error messages.
+
+    Returns
+    -------
+    numpy.ndarray, shape like ``points``
+        A float64 copy (the caller's array is never changed).
+
+    Raises
+    ------
+    InputError
+        Wrong shape, NaN/inf, a degenerate dissection line, or a landmark outside the workspace;
+        the message names the landmark (and the sample index for batches).
+    """
+    try:
+        arr = np.array(points, dtype=float, copy=True)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"{what}: expected numbers of shape (5, 3) or (N, 5, 3): {exc}") from None
+    if arr.ndim not in (2, 3) or arr.shape[-2:] != (5, 3):
+        raise InputError(
+            f"{what}: expected shape (5, 3) or (N, 5, 3) with landmarks "
+            f"{', '.join(LANDMARK_NAMES)}; got shape {arr.shape}"
+        )
+    batch = arr.reshape(-1, 5, 3)
+    batched = arr.ndim == 3
+
+    def where(i: int) -> str:
+        return f"{what}[{i}]" if batched else what
+
+    if not np.isfinite(batch).all():
+        i, k = np.argwhere(~np.isfinite(batch).all(axis=2))[0]
+        raise InputError(
+            f"{where(i)}: landmark '{LANDMARK_NAMES[k]}' is not finite "
+            f"({batch[i, k].tolist()}); expected three finite coordinates in metres"
+        )
+    diff = batch[:, 2] - batch[:, 1]
+    line = np.sqrt(np.einsum("nd,nd->n", diff, diff))
+    if (line < limits.min_dissection_line).any():
+        i = np.flatnonzero(line < limits.min_dissection_line)[0]
+        raise InputError(
+            f"{where(i)}: landmarks 'left' and 'right' are {line[i] * 1000:.2f} mm apart; the "
+            f"dissection line is degenerate (expected at least "
+            f"{limits.min_dissection_line * 1000:.1f} mm)"
+        )
+    # Centroid of the other four = (sum of all five - this one) / 4.
+    offset = batch - (batch.sum(axis=1, keepdims=True) - batch) * 0.25
+    dist = np.sqrt(np.einsum("nkd,nkd->nk", offset, offset))  # (N, 5)
+    if (dist > limits.max_extent).any():
+        i, k = np.argwhere(dist > limits.max_extent)[0]
+        raise InputError(
+            f"{where(i)}: landmark '{LANDMARK_NAMES[k]}' is {dist[i, k]:.3f} m from the other "
+            f"landmarks; expected at most {limits.max_extent:.3f} m (outside the workspace, a "
+            "mis-click?)"
+        )
+    return arr
+
+
+def compute_features(
+    points: np.ndarray, limits: LandmarkLimits | None = DEFAULT_LIMITS
+) -> np.ndarray:
+    """Feature matrix of Eq. 1.
+
+    Parameters
+    ----------
+    points : array_like, shape (5, 3) or (N, 5, 3)
+        Landmarks in the order of :data:`LANDMARK_NAMES`.
+    limits : LandmarkLimits or None
+        Validate with these limits first; ``None`` skips validation (for pre-validated data).
+
+    Returns
+    -------
+    numpy.ndarray, shape (7, 3) or (N, 7, 3)
+        Rows f1..f7 as named in :data:`FEATURE_NAMES`.
+    """
+    arr = validate_landmarks(points, limits) if limits is not None else np.asarray(points, float)
+    return np.einsum("fl,...ld->...fd", _FEATURE_OPERATOR, arr)
+
+
+@dataclass(frozen=True, eq=False)
+class Landmarks:
+    """The five named landmarks of one surgical scene (metres, world frame).
+
+    Construct with :meth:`from_array` or :meth:`from_dict` to validate the input.
+    """
+
+    start: np.ndarray
+    left: np.ndarray
+    right: np.ndarray
+    next: np.ndarray
+    grasp: np.ndarray
+
+    @classmethod
+    def from_array(cls, points: np.ndarray, limits: LandmarkLimits = DEFAULT_LIMITS) -> Landmarks:
+        """Build from a (5, 3) array in the order of :data:`LANDMARK_NAMES`."""
+        arr = validate_landmarks(points, limits)
+        if arr.ndim != 2:
+            raise InputError(f"landmarks: expected one scene of shape (5, 3), got {arr.shape}")
+        arr.setflags(write=False)
+        return cls(*(arr[k] for k in range(5)))
+
+    @classmethod
+    def from_dict(
+        cls, mapping: Mapping[str, object], limits: LandmarkLimits = DEFAULT_LIMITS
+    ) -> Landmarks:
+        """Build from ``{"start": [x, y, z], ...}`` with exactly the five names."""
+        if not isinstance(mapping, Mapping):
+            raise InputError(
+                f"landmarks: expected a mapping with keys {', '.join(LANDMARK_NAMES)}, "
+                f"got {type(mapping).__name__}"
+            )
+        missing = [n for n in LANDMARK_NAMES if n not in mapping]
+        extra = [n for n in mapping if n not in LANDMARK_NAMES]
+        if missing or extra:
+            raise InputError(
+                f"landmarks: missing {missing or 'none'}, unknown {extra or 'none'}; expected "
+                f"exactly {', '.join(LANDMARK_NAMES)}"
+            )
+        rows = []
+        for name in LANDMARK_NAMES:
+            try:
+                row = np.asarray(mapping[name], dtype=float)
+            except (TypeError, ValueError):
+                raise InputError(
+                    f"landmarks: landmark '{name}' must be three numbers, got {mapping[name]!r}"
+                ) from None
+            if row.shape != (3,):
+                raise InputError(
+                    f"landmarks: landmark '{name}' must be three numbers [x, y, z], got shape "
+                    f"{row.shape}"
+                )
+            rows.append(row)
+        return cls.from_array(np.stack(rows), limits)
+
+    def as_array(self) -> np.ndarray:
+        """The landmarks as a new (5, 3) array."""
+        return np.stack([self.start, self.left, self.right, self.next, self.grasp]).copy()
+
+    def to_dict(self) -> dict[str, list[float]]:
+        """JSON-ready ``{"start": [x, y, z], ...}``."""
+        return {n: [float(v) for v in getattr(self, n)] for n in LANDMARK_NAMES}
+
+    def features(self) -> np.ndarray:
+        """The (7, 3) feature matrix of Eq. 1."""
+        return compute_features(self.as_array(), limits=None)
+
+    def describe_features(self) -> list[tuple[str, str, np.ndarray]]:
+        """Each feature as (name, description, vector) for display to a surgeon."""
+        feats = self.features()
+        return [(n, FEATURE_DESCRIPTIONS[n], feats[k]) for k, n in enumerate(FEATURE_NAMES)]

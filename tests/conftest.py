@@ -1,0 +1,55 @@
+"""Shared fixtures: small toy datasets and one trained policy per session (fast)."""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import numpy as np
+import pytest
+import torch
+
+from dkmp.endpoint import TrainingConfig
+from dkmp.policy import DKMPConfig, DKMPPolicy
+from dkmp.synthetic import toy_dataset
+
+torch.set_num_threads(1)
+
+
+@pytest.fixture(scope="session")
+def toy_phantom():
+    return toy_dataset("phantom", 90, seed=3)
+
+
+@pytest.fixture(scope="session")
+def fast_config() -> DKMPConfig:
+    return DKMPConfig(
+        training=TrainingConfig(
+            max_epochs=250,
+            patience=250,
+            lr_step_epochs=150,
+            learning_rate=1e-3,
+            progress=False,
+            seed=1,
+        )
+    )
+
+
+@pytest.fixture(scope="session")
+def trained_policy(toy_phantom, fast_config) -> DKMPPolicy:
+    return DKMPPolicy(fast_config).fit(toy_phantom.subset("train"), toy_phantom.subset("val"))
+
+
+@pytest.fixture()
+def landmarks() -> np.ndarray:
+    """A plausible scene (metres): start, left, right, next, grasp."""
+    return np.array(
+        [
+            [0.0, 0.0, 0.0],
+            [-0.02, 0.05, 0.01],
+            [0.02, 0.05, 0.01],
+            [-0.01, 0.05, 0.01],
+            [0.0, 0.02, 0.015],
+        ]
+    )

@@ -1,0 +1,139 @@
+import json
+
+import numpy as np
+import pytest
+
+from dkmp.cli import main
+from dkmp.data import write_dataset
+from dkmp.synthetic import toy_dataset
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    root = tmp_path_factory.mktemp("cli")
+    data = root / "toy.h5"
+    write_dataset(data, toy_dataset("phantom", 30, seed=0))
+    assert (
+        main(
+            [
+                "train",
+                "--data",
+                str(data),
+                "--out",
+                str(root / "model"),
+                "--epochs",
+                "30",
+                "--quiet",
+                "--threads",
+                "1",
+            ]
+        )
+        == 0
+    )
+    return root, data
+
+
+def test_train_evaluate_predict(trained, capsys):
+    root, data = trained
+    assert (root / "model" / "training_curve.png").is_file()
+    capsys.readouterr()
+    assert (
+        main(
+            [
+                "evaluate",
+                "--model",
+                str(root / "model"),
+                "--data",
+                str(data),
+                "--out-json",
+                str(root / "m.json"),
+            ]
+        )
+        == 0
+    )
+    out = capsys.readouterr().out
+    assert "| phantom |" in out and "DKMP" in out
+    metrics = json.loads((root / "m.json").read_text())
+    assert metrics["n"] == 3 and np.isfinite(metrics["endpoint_mm"])
+    assert (root / "m.png").is_file()
+    lm = {
+        "start": [0, 0, 0],
+        "left": [-0.02, 0.05, 0.01],
+        "right": [0.02, 0.05, 0.01],
+        "next": [-0.01, 0.05, 0.01],
+        "grasp": [0, 0.02, 0.015],
+    }
+    (root / "lm.json").write_text(json.dumps(lm))
+    assert (
+        main(
+            [
+                "predict",
+                "--model",
+                str(root / "model"),
+                "--landmarks",
+                str(root / "lm.json"),
+                "--n-steps",
+                "10",
+            ]
+        )
+        == 0
+    )
+    pred = json.loads(capsys.readouterr().out)
+    assert len(pred["trajectory"]) == 10
+    np.testing.assert_allclose(pred["trajectory"][0], lm["grasp"], atol=1e-3)
+
+
+def test_errors_are_one_line_and_nothing_is_overwritten(trained, capsys):
+    root, data = trained
+    before = (root / "model" / "model.json").read_text()
+    assert main(["train", "--data", str(data), "--out", str(root / "model"), "--quiet"]) == 1
+    err = capsys.readouterr().err
+    assert "already exists" in err and "--force" in err and err.count("\n") == 1
+    assert (root / "model" / "model.json").read_text() == before
+
+    assert main(["train", "--data", str(root / "nope.h5"), "--out", str(root / "x")]) == 1
+    assert "no such dataset file" in capsys.readouterr().err
+
+    (root / "bad.json").write_text(json.dumps({"start": [0, 0, 0]}))
+    assert (
+        main(["predict", "--model", str(root / "model"), "--landmarks", str(root / "bad.json")])
+        == 1
+    )
+    err = capsys.readouterr().err
+    assert "missing ['left', 'right', 'next', 'grasp']" in err
+
+    assert main(["evaluate", "--model", str(root / "none"), "--data", str(data)]) == 1
+    assert "no such model directory" in capsys.readouterr().err
+
+
+def test_help_for_every_command(capsys):
+    for cmd in ("train", "evaluate", "predict", "demo"):
+        with pytest.raises(SystemExit) as exc:
+            main([cmd, "--help"])
+        assert exc.value.code == 0
+        assert "usage: dkmp" in capsys.readouterr().out
+
+
+def test_demo_small(tmp_path, capsys):
+    out = tmp_path / "demo"
+    assert (
+        main(
+            [
+                "demo",
+                "--out",
+                str(out),
+                "--demos",
+                "18",
+                "--epochs",
+                "5",
+                "--quiet",
+                "--threads",
+                "1",
+            ]
+        )
+        == 0
+    )
+    text = capsys.readouterr().out
+    assert text.count("| DKMP |") == 2
+    assert (out / "table.md").is_file() and (out / "fig4-phantom.png").is_file()
+    assert main(["demo", "--out", str(out), "--demos", "18"]) == 1

@@ -1,0 +1,64 @@
+import numpy as np
+import pytest
+
+from dkmp.errors import InputError
+from dkmp.evaluation import (
+    DirectionRule,
+    Metrics,
+    TableRow,
+    csv_table,
+    endpoint_errors,
+    evaluate_trajectories,
+    markdown_table,
+    plot_top_view,
+    trajectory_errors,
+)
+from dkmp.synthetic import toy_dataset
+
+
+def test_eq3_eq4_numbers():
+    pred = np.array([[0.0, 0, 0], [0.003, 0.004, 0]])
+    true = np.zeros((2, 3))
+    np.testing.assert_allclose(endpoint_errors(pred, true), [0.0, 0.005])
+    p = np.zeros((1, 4, 3))
+    t = np.zeros((1, 4, 3))
+    t[0, :, 2] = [0.0, 0.001, 0.002, 0.003]
+    np.testing.assert_allclose(trajectory_errors(p, t), [[0.0, 0.001, 0.002, 0.003]])
+    with pytest.raises(InputError, match="same shape"):
+        endpoint_errors(np.zeros((2, 3)), np.zeros((3, 3)))
+
+
+def test_direction_rule():
+    rule = DirectionRule()
+    grasp = np.zeros((6, 3))
+    end = np.array(
+        [
+            [0.03, 0.02, 0.02],  # left next point, pulled right: ok
+            [-0.03, 0.02, 0.02],  # left next point, pulled left: wrong
+            [0.0, 0.02, 0.02],  # middle, straight: ok
+            [0.02, 0.02, 0.02],  # middle, pulled right: wrong
+            [-0.03, 0.02, 0.02],  # right, pulled left: ok
+            [-0.03, -0.02, 0.02],  # right, but caudal: wrong
+        ]
+    )
+    ok = rule.rate(grasp, end, ["left", "left", "middle", "middle", "right", "right"])
+    np.testing.assert_array_equal(ok, [True, False, True, False, True, False])
+    with pytest.raises(InputError, match="next_classes"):
+        rule.rate(grasp, end, ["up"] * 6)
+
+
+def test_evaluate_perfect_prediction_and_tables(tmp_path):
+    ds = toy_dataset("phantom", 9, seed=0)
+    from dkmp.evaluation import demonstrated_trajectories
+
+    pred = demonstrated_trajectories(ds.demos, 50)
+    m = evaluate_trajectories(pred, ds.demos)
+    assert m.endpoint_mm == 0 and m.trajectory_mm == 0 and m.success_rate == m.demo_success_rate
+    shifted = evaluate_trajectories(pred + np.array([0.0, 0.0, 0.002]), ds.demos)
+    assert shifted.endpoint_mm == pytest.approx(2.0) and shifted.trajectory_mm == pytest.approx(2.0)
+    rows = [TableRow("phantom", "phantom", "DKMP", Metrics(27, 17.7, 11.8, 12.0, 6.3, 1.0, 1.0))]
+    md = markdown_table(rows)
+    assert "17.7 ± 11.8 / 12.0 ± 6.3" in md and "100 % (27)" in md
+    assert csv_table(rows).splitlines()[1].startswith("phantom,phantom,DKMP,27,17.7000")
+    plot_top_view(ds.demos, pred, tmp_path / "f.png")
+    assert (tmp_path / "f.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -1,0 +1,113 @@
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from dkmp.errors import InputError, ModelFileError
+from dkmp.evaluation import evaluate_trajectories
+from dkmp.landmarks import Landmarks
+from dkmp.policy import DKMPPolicy
+
+
+def test_network_architecture(trained_policy):
+    net = trained_policy.torch_network()
+    linear = net.linear_layers()
+    assert len(linear) == 9  # 8 hidden layers of 128 + the output layer
+    assert [lay.out_features for lay in linear[:8]] == [128] * 8
+    assert linear[0].in_features == 21 and linear[-1].out_features == 3
+    # The skip connection: block 2's output is added to block 1's.
+    x = torch.randn(4, 21)
+    h1 = net.block1(x)
+    torch.testing.assert_close(net(x), net.head(net.block2(h1) + h1))
+
+
+def test_numpy_forward_equals_torch(trained_policy, toy_phantom):
+    x = np.stack([d.landmarks for d in toy_phantom.demos[:10]])
+    feats = trained_policy.x_scaler.transform(Landmarks.from_array(x[0]).features().reshape(1, -1))
+    with torch.no_grad():
+        ref = trained_policy.torch_network()(torch.as_tensor(feats, dtype=torch.float32))
+    np.testing.assert_allclose(trained_policy.net(feats), ref.numpy(), rtol=1e-5, atol=1e-6)
+
+
+def test_beats_training_mean_on_held_out(trained_policy, toy_phantom):
+    train, test = toy_phantom.subset("train"), toy_phantom.subset("test")
+    pred = trained_policy.predict_endpoint(np.stack([d.landmarks for d in test]))
+    true = np.stack([d.positions[-1] for d in test])
+    err_net = np.linalg.norm(pred - true, axis=1).mean()
+    mean_end = np.mean([d.positions[-1] for d in train], axis=0)
+    err_mean = np.linalg.norm(mean_end - true, axis=1).mean()
+    assert err_net < 0.6 * err_mean
+    metrics = evaluate_trajectories(trained_policy.predict_trajectories(test), test)
+    assert metrics.endpoint_mm == pytest.approx(
+        1000
+        * np.linalg.norm(trained_policy.predict_trajectories(test)[:, -1] - true, axis=1).mean()
+    )
+    assert metrics.success_rate >= 0.8
+
+
+def test_prediction_starts_at_grasp_and_ends_at_endpoint(trained_policy, landmarks):
+    pred = trained_policy.predict(landmarks)
+    assert pred.mean.shape == (100, 3) and pred.cov.shape == (100, 3, 3)
+    np.testing.assert_allclose(pred.mean[0], landmarks[4], atol=3e-4)
+    np.testing.assert_allclose(pred.mean[-1], pred.endpoint, atol=3e-3)
+    assert pred.std[50].min() > pred.std[0].max()
+    batch = np.stack([landmarks, landmarks + 0.002])
+    bp = trained_policy.predict(batch, n_steps=20)
+    assert bp.mean.shape == (2, 20, 3)
+    np.testing.assert_allclose(bp.mean[0], trained_policy.predict(landmarks, 20).mean, atol=1e-12)
+    d = pred.to_dict()
+    assert len(d["trajectory"]) == 100 and set(d["features"]) >= {"grasp_from_next"}
+    json.dumps(d)
+
+
+def test_save_load_identical(trained_policy, tmp_path, landmarks):
+    trained_policy.save(tmp_path / "m")
+    loaded = DKMPPolicy.load(tmp_path / "m")
+    batch = landmarks + np.random.default_rng(0).normal(0, 0.003, (5, 5, 3))
+    a, b = trained_policy.predict(batch), loaded.predict(batch)
+    np.testing.assert_array_equal(a.mean, b.mean)
+    np.testing.assert_array_equal(a.cov, b.cov)
+    assert loaded.history is not None and loaded.history.best_epoch >= 0
+    with pytest.raises(Exception, match="--force"):
+        trained_policy.save(tmp_path / "m")
+
+
+def test_same_seed_same_model(toy_phantom, fast_config, trained_policy, landmarks):
+    again = DKMPPolicy(fast_config).fit(toy_phantom.subset("train"), toy_phantom.subset("val"))
+    np.testing.assert_array_equal(
+        again.predict(landmarks).mean, trained_policy.predict(landmarks).mean
+    )
+
+
+def test_load_errors(trained_policy, tmp_path):
+    with pytest.raises(ModelFileError, match="no such model directory"):
+        DKMPPolicy.load(tmp_path / "nothing")
+    d = tmp_path / "m"
+    trained_policy.save(d)
+    weights = d / "weights.safetensors"
+    data = weights.read_bytes()
+    weights.write_bytes(data[: len(data) // 2])
+    with pytest.raises(ModelFileError, match="truncated"):
+        DKMPPolicy.load(d)
+    weights.write_bytes(data)
+    desc = json.loads((d / "model.json").read_text())
+    (d / "model.json").write_text(json.dumps({**desc, "kind": "deepmp"}))
+    with pytest.raises(ModelFileError, match="expected 'dkmp-policy'"):
+        DKMPPolicy.load(d)
+    (d / "model.json").write_text(json.dumps({**desc, "format_version": 7}))
+    with pytest.raises(ModelFileError, match="version 7"):
+        DKMPPolicy.load(d)
+    (d / "model.json").write_text("{ not json")
+    with pytest.raises(ModelFileError, match="not valid JSON"):
+        DKMPPolicy.load(d)
+    (d / "model.json").unlink()
+    with pytest.raises(ModelFileError, match="model.json is missing"):
+        DKMPPolicy.load(d)
+
+
+def test_untrained_and_bad_landmarks(trained_policy):
+    with pytest.raises(InputError, match="not trained"):
+        DKMPPolicy().predict(np.zeros((5, 3)))
+    with pytest.raises(InputError, match="'left' and 'right'"):
+        trained_policy.predict(np.zeros((5, 3)))

@@ -1,0 +1,161 @@
+import numpy as np
+import pytest
+
+from dkmp.errors import InputError
+from dkmp.promp import NormalizedGaussianBasis, ProMP, phase_from_time, resample
+
+
+def _sampled_demos(rng, n_demos=150, noise=0.001):
+    """Demonstrations drawn from a known, smooth weight distribution (retraction-like: 5 cm
+    movements, centimetre spread), with varying lengths and sampling times."""
+    promp = ProMP()
+    k, n = promp.n_weights, promp.n_basis
+    s = np.linspace(0, 1, n)
+    mean = np.concatenate([0.03 * s, 0.05 * s, 0.04 * np.sin(np.pi * s / 1.5)])
+    modes = np.stack(
+        [
+            np.concatenate([s * a, s**2 * b, np.sin(np.pi * s) * c])
+            for a, b, c in rng.normal(0, 0.01, (5, 3))
+        ],
+        axis=1,
+    )
+    cov = modes @ modes.T + (0.002**2) * np.eye(k)
+    weights = rng.multivariate_normal(mean, cov, size=n_demos)
+    trajs, times = [], []
+    for w in weights:
+        t_len = int(rng.integers(50, 130))
+        t = np.cumsum(rng.uniform(0.01, 0.05, t_len))
+        z = (t - t[0]) / (t[-1] - t[0])
+        trajs.append(promp.trajectory(w, z) + rng.normal(0, noise, (t_len, 3)))
+        times.append(t)
+    return mean, cov, weights, trajs, times
+
+
+def test_basis_is_normalized_and_smooth():
+    basis = NormalizedGaussianBasis(10)
+    z = np.linspace(-0.2, 1.2, 301)
+    phi = basis(z)
+    assert phi.shape == (301, 10)
+    np.testing.assert_allclose(phi.sum(axis=1), 1.0, atol=1e-12)
+    assert np.argmax(basis(np.array([0.0]))[0]) == 0
+    assert np.argmax(basis(np.array([1.0]))[0]) == 9
+    assert NormalizedGaussianBasis(10, width=0.05).h == 0.05
+    with pytest.raises(InputError, match="n_basis"):
+        NormalizedGaussianBasis(1)
+    with pytest.raises(InputError, match="width"):
+        NormalizedGaussianBasis(10, width=-1.0)
+
+
+def test_em_likelihood_is_monotone_and_recovers_distribution():
+    rng = np.random.default_rng(0)
+    mean, cov, weights, trajs, times = _sampled_demos(rng)
+    trajs_before = [t.copy() for t in trajs]
+    promp = ProMP(max_iter=60, tol=0.0).fit(trajs, times)
+    assert promp.n_iter_ == 60
+    assert np.all(np.diff(promp.objective_) >= -1e-8 * np.abs(promp.objective_[1:]))
+    assert promp.objective_[-1] > promp.objective_[0] + 100  # it did improve substantially
+    # Compare in trajectory space, where the weights are identified: the mean movement within
+    # 1 mm of, and the spread within 20 % of, that of the sampled true weights.
+    z = np.linspace(0, 1, 25)
+    truth = ProMP()
+    truth.mean_, truth.cov_ = weights.mean(axis=0), np.cov(weights.T)
+    est_mean = promp.distribution.mean_trajectory(z)
+    assert np.abs(est_mean - truth.distribution.mean_trajectory(z)).max() < 1e-3
+    est_std = np.sqrt(np.diagonal(promp.distribution.covariance_trajectory(z), 0, 1, 2))
+    true_std = np.sqrt(np.diagonal(truth.distribution.covariance_trajectory(z), 0, 1, 2))
+    np.testing.assert_allclose(est_std, true_std, rtol=0.2)
+    assert np.sqrt(promp.noise_var_) == pytest.approx(0.001, rel=0.1)
+    for a, b in zip(trajs, trajs_before):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_em_is_better_conditioned_with_prior():
+    rng = np.random.default_rng(1)
+    *_, trajs, times = _sampled_demos(rng, n_demos=40)
+    promp = ProMP().fit(trajs, times)
+    assert np.linalg.cond(promp.cov_) < 1e8
+    assert np.all(np.linalg.eigvalsh(promp.cov_) > 0)
+
+
+def test_conditioning_hits_points_batched():
+    rng = np.random.default_rng(2)
+    *_, trajs, times = _sampled_demos(rng, n_demos=60)
+    promp = ProMP().fit(trajs, times)
+    starts = rng.normal(0, 0.05, (7, 3))
+    ends = starts + rng.normal(0, 0.05, (7, 3))
+    values = np.stack([starts, ends], axis=1)
+    values_before = values.copy()
+    dist = promp.condition([0.0, 1.0], values, 1e-10)
+    z = np.linspace(0, 1, 50)
+    traj = dist.mean_trajectory(z)
+    assert traj.shape == (7, 50, 3)
+    # Conditioned with a standard deviation of 0.01 mm: hits within three of them.
+    np.testing.assert_allclose(traj[:, 0], starts, atol=3e-5)
+    np.testing.assert_allclose(traj[:, -1], ends, atol=3e-5)
+    np.testing.assert_array_equal(values, values_before)
+    band = dist.covariance_trajectory(z)
+    assert band.shape == (50, 3, 3)
+    assert band[0].trace() < 1e-9 and band[25].trace() > band[0].trace()
+    # Batched equals one by one.
+    for i in (0, 6):
+        single = promp.condition([0.0, 1.0], values[i], 1e-10).mean_trajectory(z)
+        np.testing.assert_allclose(single, traj[i], atol=1e-12)
+    # Via point and per-sample covariances.
+    via = promp.condition(
+        [0.0, 0.5, 1.0],
+        np.concatenate([values[:, :1], values[:, 1:] * 0.5, values[:, 1:]], axis=1),
+        1e-10,
+    )
+    np.testing.assert_allclose(
+        via.mean_trajectory(np.array([0.5]))[:, 0], values[:, 1] * 0.5, atol=3e-5
+    )
+    covs = np.broadcast_to(1e-10 * np.eye(3), (7, 2, 3, 3))
+    np.testing.assert_allclose(promp.condition([0, 1], values, covs).mean, dist.mean, atol=1e-9)
+    # A loose end covariance lets the trajectory stay nearer to the prior.
+    loose = promp.condition([1.0], ends[:, None] + 1.0, 1e2).mean_trajectory(np.array([1.0]))
+    prior_end = promp.distribution.mean_trajectory(np.array([1.0]))
+    assert np.abs(loose[:, 0] - prior_end[0]).max() < 0.01
+
+
+def test_sampling_matches_covariance():
+    rng = np.random.default_rng(3)
+    *_, trajs, times = _sampled_demos(rng, n_demos=60)
+    promp = ProMP().fit(trajs, times)
+    w = promp.distribution.sample(4000, random_state=0)
+    emp = np.cov(w.T)
+    assert np.linalg.norm(emp - promp.cov_) / np.linalg.norm(promp.cov_) < 0.1
+    a = promp.distribution.sample_trajectories(np.linspace(0, 1, 5), 3, random_state=1)
+    b = promp.distribution.sample_trajectories(np.linspace(0, 1, 5), 3, random_state=1)
+    np.testing.assert_array_equal(a, b)
+    assert a.shape == (3, 5, 3)
+
+
+def test_state_roundtrip():
+    rng = np.random.default_rng(4)
+    *_, trajs, times = _sampled_demos(rng, n_demos=20)
+    promp = ProMP(n_basis=8, width=0.1).fit(trajs, times)
+    again = ProMP.from_state(promp.get_params(), promp.get_state())
+    z = np.linspace(0, 1, 9)
+    np.testing.assert_array_equal(
+        again.distribution.mean_trajectory(z), promp.distribution.mean_trajectory(z)
+    )
+
+
+def test_bad_inputs():
+    promp = ProMP()
+    with pytest.raises(InputError, match="not fitted"):
+        promp.condition([0.0], np.zeros((1, 3)), 1e-6)
+    with pytest.raises(InputError, match=r"trajectories\[1\]"):
+        promp.fit([np.zeros((10, 3)), np.zeros((10, 2))])
+    with pytest.raises(InputError, match=r"times\[0\]"):
+        promp.fit([np.zeros((10, 3)), np.zeros((10, 3))], [np.arange(9.0), np.arange(10.0)])
+    with pytest.raises(InputError, match="strictly increasing"):
+        phase_from_time(np.array([0.0, 1.0, 1.0]))
+    with pytest.raises(InputError, match="prior_weight_var"):
+        ProMP(prior_weight_var=0.0)
+
+
+def test_resample_linear():
+    t = np.array([0.0, 1.0, 3.0])
+    y = np.array([[0.0, 0, 0], [1.0, 0, 0], [3.0, 0, 0]])
+    np.testing.assert_allclose(resample(t, y, 4)[:, 0], [0.0, 1.0, 2.0, 3.0])
