@@ -223,6 +223,7 @@ def test_deepmp_history_and_early_stopping(deepmp: DeepMP) -> None:
         val = np.asarray(h[f"{stage}_val_{key}"])
         assert len(val) == len(h[f"{stage}_train_{key}"]) >= 1
         assert h[f"{stage}_best_epoch"] == int(np.argmin(val))
+    assert h["autoencoder_active_channels"] == 3  # no dead latent channel
     # Training lowered the head's validation error from its start (the training mean weights).
     assert min(h["head_val_rmse"]) < 0.7 * h["head_val_rmse"][0]
 
@@ -230,9 +231,11 @@ def test_deepmp_history_and_early_stopping(deepmp: DeepMP) -> None:
 def test_deepmp_same_seed_same_predictions(splits) -> None:
     train, val, test = splits
     cfg = small_config(autoencoder_epochs=3, head_epochs=5)
+    torch.manual_seed(123)
     rng_before = torch.get_rng_state()
     a = DeepMP(cfg).fit(train, val).predict_trajectories(test, N_STEPS)
     assert torch.equal(torch.get_rng_state(), rng_before)  # the caller's RNG is untouched
+    torch.manual_seed(456)  # the caller's global seed must not matter, only config.seed
     b = DeepMP(cfg).fit(train, val).predict_trajectories(test, N_STEPS)
     c = DeepMP(small_config(autoencoder_epochs=3, head_epochs=5, seed=1)).fit(train, val)
     np.testing.assert_array_equal(a, b)
@@ -260,7 +263,7 @@ def test_deepmp_save_load_round_trip(deepmp: DeepMP, splits, tmp_path) -> None:
     assert loaded.config == deepmp.config
     assert loaded.history_["head_val_rmse"] == deepmp.history_["head_val_rmse"]
     meta = json.loads((path / MODEL_JSON).read_text())
-    assert meta["format"] == "dkmp-baseline-deepmp" and meta["format_version"] == 1
+    assert meta["kind"] == "dkmp-baseline-deepmp" and meta["format_version"] == 1
     with pytest.raises(OutputExistsError):
         deepmp.save(path)
     deepmp.save(path, force=True)
@@ -286,7 +289,7 @@ def test_deepmp_load_reports_bad_directories(deepmp: DeepMP, tmp_path) -> None:
 def test_loading_a_foreign_model_fails_clearly(splits, tmp_path) -> None:
     train, val, _ = splits
     RidgeBaseline().fit(train, val).save(tmp_path / "ridge")
-    expected = "format 'dkmp-baseline-ridge', expected 'dkmp-baseline-deepmp'"
+    expected = "kind 'dkmp-baseline-ridge', expected 'dkmp-baseline-deepmp'"
     with pytest.raises(ModelFileError, match=expected):
         DeepMP.load(tmp_path / "ridge")
     with pytest.raises(ModelFileError, match="expected 'dkmp-baseline-promp-mean'"):

@@ -103,7 +103,7 @@ def test_errors_are_one_line_and_nothing_is_overwritten(trained, capsys):
     assert "missing ['left', 'right', 'next', 'grasp']" in err
 
     assert main(["evaluate", "--model", str(root / "none"), "--data", str(data)]) == 1
-    assert "no such model directory" in capsys.readouterr().err
+    assert "no such directory" in capsys.readouterr().err
 
 
 def test_help_for_every_command(capsys):

@@ -81,7 +81,7 @@ def test_same_seed_same_model(toy_phantom, fast_config, trained_policy, landmark
 
 
 def test_load_errors(trained_policy, tmp_path):
-    with pytest.raises(ModelFileError, match="no such model directory"):
+    with pytest.raises(ModelFileError, match="no such directory"):
         DKMPPolicy.load(tmp_path / "nothing")
     d = tmp_path / "m"
     trained_policy.save(d)

@@ -205,6 +205,46 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+# -- reproduce --------------------------------------------------------------------------------
+
+
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    """Table I, direction success and Fig. 4 for DKMP, DeepMP and the references."""
+    from dataclasses import replace
+
+    from dkmp.reproduce import PAPER_SIZES, ReproduceConfig, run_reproduction, simulated_source
+
+    out = Path(args.out)
+    _check_new(out, args.force)
+    _set_threads(args.threads)
+    sizes = dict(PAPER_SIZES)
+    if args.phantom_demos:
+        sizes["phantom"] = args.phantom_demos
+    if args.ex_vivo_demos:
+        sizes["ex-vivo"] = args.ex_vivo_demos
+    dkmp_config = _training_config(args)
+    config = ReproduceConfig(
+        n_demos=sizes,
+        seeds=args.seeds,
+        seed=args.seed,
+        progress=not args.quiet,
+        methods=tuple(args.methods) if args.methods else ReproduceConfig().methods,
+        dkmp=replace(dkmp_config, training=replace(dkmp_config.training, seed=args.seed)),
+    )
+    if args.data_source == "toy":
+        from dkmp.synthetic import toy_dataset
+
+        def source(scenario: str, n: int, seed: int):
+            return toy_dataset(scenario, n, seed)
+    else:
+        source = simulated_source(n_workers=args.workers, progress=not args.quiet)
+    t0 = time.perf_counter()
+    run_reproduction(config, out, source=source, force=args.force)
+    print((out / "report.md").read_text(), end="")
+    print(f"report → {out / 'report.md'} ({time.perf_counter() - t0:.0f} s)")
+    return 0
+
+
 # -- parser -----------------------------------------------------------------------------------
 
 
@@ -291,6 +331,50 @@ def build_parser() -> argparse.ArgumentParser:
     _add_common(p)
     _add_training(p)
     p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser(
+        "reproduce",
+        help="the paper's evaluation: Table I, success rates, Fig. 4",
+        description="Simulate both datasets at paper size, train DKMP, DeepMP and "
+        "the reference baselines on phantom and ex vivo, evaluate phantom→phantom, "
+        "phantom→ex vivo and ex vivo→ex vivo, and write report.md, metrics.json "
+        "and the figures.",
+    )
+    p.add_argument("--out", default="runs/reproduce", help="output directory")
+    p.add_argument(
+        "--seeds",
+        type=_positive_int,
+        default=1,
+        help="repetitions; figures become mean ± std over them",
+    )
+    p.add_argument(
+        "--phantom-demos",
+        type=_positive_int,
+        default=None,
+        help="phantom demonstrations (default 252)",
+    )
+    p.add_argument(
+        "--ex-vivo-demos",
+        type=_positive_int,
+        default=None,
+        help="ex vivo demonstrations (default 270)",
+    )
+    p.add_argument(
+        "--methods",
+        nargs="+",
+        default=None,
+        choices=["DKMP", "DeepMP", "nearest-neighbour", "ridge", "ProMP mean"],
+    )
+    p.add_argument(
+        "--data-source",
+        choices=["sim", "toy"],
+        default="sim",
+        help="sim: the MuJoCo simulator (default); toy: dkmp.synthetic, seconds",
+    )
+    p.add_argument("--workers", type=_positive_int, default=2, help="simulation processes")
+    _add_common(p)
+    _add_training(p)
+    p.set_defaults(func=cmd_reproduce)
 
     try:
         from dkmp.sim.command import register

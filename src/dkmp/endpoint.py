@@ -140,17 +140,22 @@ class Standardizer:
     Attributes
     ----------
     mean, std : ndarray, shape (F,)
-        A zero spread (a constant input) is replaced by 1 so the input passes through.
+        A spread below ``MIN_STD`` (a constant input) is replaced by 1, so that input is only
+        centred and cannot blow up at prediction time.
     """
 
     mean: np.ndarray
     std: np.ndarray
 
+    #: Smallest spread treated as varying: 1 µm for inputs in metres.
+    MIN_STD = 1e-6
+
     @classmethod
     def fit(cls, x: np.ndarray) -> Standardizer:
+        """Statistics of ``x`` of shape (N, F)."""
         x = np.asarray(x, dtype=float)
         std = x.std(axis=0)
-        return cls(x.mean(axis=0), np.where(std > 0, std, 1.0))
+        return cls(x.mean(axis=0), np.where(std < cls.MIN_STD, 1.0, std))
 
     def transform(self, x: np.ndarray) -> np.ndarray:
         return (x - self.mean) / self.std

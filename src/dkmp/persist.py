@@ -97,7 +97,7 @@ def load_model_dir(
     """
     directory = Path(directory)
     if not directory.is_dir():
-        raise ModelFileError(f"{directory}: no such model directory")
+        raise ModelFileError(f"{directory}: no such directory (expected a saved model)")
     desc_path = directory / DESCRIPTION_FILE
     if not desc_path.is_file():
         raise ModelFileError(f"{directory}: {DESCRIPTION_FILE} is missing; not a dkmp model")
@@ -108,7 +108,9 @@ def load_model_dir(
     if not isinstance(desc, dict) or desc.get("format") != FORMAT_NAME:
         raise ModelFileError(f"{desc_path}: not a dkmp model description")
     if desc.get("kind") != kind:
-        raise ModelFileError(f"{directory}: holds a {desc.get('kind')!r} model, expected {kind!r}")
+        raise ModelFileError(
+            f"{directory}: holds a model of kind {desc.get('kind')!r}, expected {kind!r}"
+        )
     if desc.get("format_version") != version:
         raise ModelFileError(
             f"{directory}: model format version {desc.get('format_version')!r}; this dkmp reads "
@@ -119,7 +121,7 @@ def load_model_dir(
         raise ModelFileError(f"{desc_path}: the 'weights' entry is missing or malformed")
     weights = directory / Path(info["file"]).name
     if not weights.is_file():
-        raise ModelFileError(f"{directory}: weights file {weights.name} is missing")
+        raise ModelFileError(f"{directory}: '{weights.name}' is missing")
     if _sha256(weights) != info.get("sha256"):
         raise ModelFileError(
             f"{weights}: checksum does not match {DESCRIPTION_FILE}; the file is truncated or "
@@ -133,9 +135,16 @@ def load_model_dir(
 
 
 def require_arrays(
-    arrays: dict[str, np.ndarray], shapes: dict[str, tuple[int, ...]], where: str
+    arrays: dict[str, np.ndarray],
+    shapes: dict[str, tuple[int, ...]],
+    where: str,
+    exact: bool = False,
 ) -> None:
-    """Raise :class:`ModelFileError` unless every named array exists with the given shape."""
+    """Raise :class:`ModelFileError` unless every named array exists with the given shape
+    (and, with ``exact``, no other array does)."""
+    extra = sorted(arrays.keys() - shapes.keys()) if exact else []
+    if extra:
+        raise ModelFileError(f"{where}: weights file holds unexpected arrays {extra}")
     for name, shape in shapes.items():
         if name not in arrays:
             raise ModelFileError(f"{where}: weight '{name}' is missing")

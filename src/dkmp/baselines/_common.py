@@ -86,28 +86,3 @@ def check_times(demos: Sequence[Demonstration], what: str) -> None:
                 f"{what}[{i}].positions: expected shape ({np.size(d.time)}, 3) like its time, "
                 f"got {np.shape(d.positions)}"
             )
-
-
-class Standardizer:
-    """Feature standardisation with training statistics (zero mean, unit variance).
-
-    A feature that is constant over the training set (standard deviation below
-    :data:`MIN_FEATURE_STD`) is only centred, so it cannot blow up at prediction time.
-    """
-
-    #: Smallest standard deviation (metres) treated as a varying feature: 1 µm.
-    MIN_FEATURE_STD = 1e-6
-
-    def __init__(self, mean: np.ndarray, scale: np.ndarray) -> None:
-        self.mean = np.array(mean, dtype=float)
-        self.scale = np.array(scale, dtype=float)
-
-    @classmethod
-    def fit(cls, x: np.ndarray) -> Standardizer:
-        """Statistics of ``x`` of shape (N, F)."""
-        std = x.std(axis=0)
-        return cls(x.mean(axis=0), np.where(std < cls.MIN_FEATURE_STD, 1.0, std))
-
-    def __call__(self, x: np.ndarray) -> np.ndarray:
-        """Standardised copy of ``x`` (N, F)."""
-        return (x - self.mean) / self.scale

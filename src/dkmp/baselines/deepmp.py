@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import os
 import time
+import warnings
 from collections.abc import Callable, Iterable
 from dataclasses import asdict, dataclass, fields
 
@@ -57,6 +58,9 @@ DOWNSAMPLING = POOL ** len(ENCODER_CHANNELS)
 #: Floor (m) of the per-weight scale used to normalise the head's targets: a weight that hardly
 #: varies over the training set is scaled by 1 mm instead of by its tiny spread.
 MIN_WEIGHT_SCALE = 1e-3
+#: A latent channel whose standard deviation over the training images stays below this is
+#: treated as dead (constant); activations are O(0.1) when the channel is in use.
+LATENT_CONSTANT_STD = 1e-6
 #: Images processed at once outside training (bounds memory, not results).
 INFERENCE_CHUNK = 64
 #: Value range of uint8 pixels.
@@ -318,8 +322,10 @@ class DeepMP:
         The head predicts ``(w - weight_mean_) / weight_scale_``.
     history_ : dict
         Training curves per epoch (``autoencoder_train_mse``, ``autoencoder_val_mse`` in pixel
-        units², ``head_train_rmse``, ``head_val_rmse`` in metres), the best epochs and the
-        wall-clock seconds of each stage.  Train values are means of the batch losses in
+        units², ``head_train_rmse``, ``head_val_rmse`` in metres), the best epochs, the
+        number of latent channels that vary over the training images
+        (``autoencoder_active_channels``; 0 triggers a warning) and the wall-clock seconds of
+        each stage.  Train values are means of the batch losses in
         training mode (dropout on).
     """
 
@@ -409,13 +415,25 @@ class DeepMP:
             with torch.no_grad():
                 z_train = torch.cat([autoencoder.encode(c) for c in x_train.split(INFERENCE_CHUNK)])
                 z_val = torch.cat([autoencoder.encode(c) for c in x_val.split(INFERENCE_CHUNK)])
+            active = int((z_train.std(dim=0).amax(dim=(1, 2)) > LATENT_CONSTANT_STD).sum())
+            history["autoencoder_active_channels"] = active
+            if active == 0:
+                warnings.warn(
+                    "DeepMP: the autoencoder latent is the same for every training image (all "
+                    f"{ENCODER_CHANNELS[-1]} channels collapsed); the head can only learn the "
+                    "mean movement. Try another seed or learning rate.",
+                    RuntimeWarning,
+                    stacklevel=2,
+                )
             basis = torch.as_tensor(promp.basis(phases(cfg.loss_steps)), dtype=torch.float32)
             mean_t = torch.as_tensor(weight_mean, dtype=torch.float32)
             scale_t = torch.as_tensor(weight_scale, dtype=torch.float32)
 
             def to_traj(w: torch.Tensor) -> torch.Tensor:
                 """(B, K) weights → (B, T, 3) positions through the ProMP basis."""
-                return torch.einsum("tn,bdn->btd", basis, w.reshape(len(w), 3, cfg.n_basis))
+                return torch.einsum(
+                    "tn,bdn->btd", basis, w.reshape(len(w), promp.n_dims, cfg.n_basis)
+                )
 
             y_train = to_traj(torch.as_tensor(w_train, dtype=torch.float32))
             y_val = to_traj(torch.as_tensor(w_val, dtype=torch.float32))

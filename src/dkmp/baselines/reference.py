@@ -24,7 +24,6 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from dkmp.baselines._common import (
-    Standardizer,
     check_demos,
     check_n_steps,
     check_times,
@@ -35,6 +34,7 @@ from dkmp.baselines._common import (
 )
 from dkmp.baselines._files import read_model, require_arrays, require_keys, write_model
 from dkmp.data import Demonstration
+from dkmp.endpoint import Standardizer
 from dkmp.errors import InputError, ModelFileError
 from dkmp.promp import ProMP, phase_from_time
 
@@ -123,7 +123,7 @@ class NearestNeighbourBaseline:
         check_times(train, "train")
         feats = flat_features(train, "train")
         self.standardizer_ = Standardizer.fit(feats)
-        self.train_features_ = self.standardizer_(feats)
+        self.train_features_ = self.standardizer_.transform(feats)
         # Raw trajectories on their own phase axes, so that a prediction at any n_steps is the
         # demonstration resampled exactly as dkmp.promp.resample does.
         self._phases = [phase_from_time(d.time) for d in train]
@@ -135,7 +135,7 @@ class NearestNeighbourBaseline:
         if not hasattr(self, "train_features_"):
             raise _not_fitted(self.name)
         demos = check_demos(demos, "demos")
-        q = self.standardizer_(flat_features(demos, "demos"))
+        q = self.standardizer_.transform(flat_features(demos, "demos"))
         dist = np.linalg.norm(q[:, None, :] - self.train_features_[None, :, :], axis=-1)
         return np.argmin(dist, axis=1)
 
@@ -170,7 +170,7 @@ class NearestNeighbourBaseline:
         lengths = np.array([z.size for z in self._phases], dtype=np.int64)
         arrays = {
             "feature_mean": self.standardizer_.mean,
-            "feature_scale": self.standardizer_.scale,
+            "feature_scale": self.standardizer_.std,
             "train_features": self.train_features_,
             "phases": np.concatenate(self._phases),
             "positions": np.concatenate(self._positions),
@@ -311,9 +311,9 @@ class RidgeBaseline:
         check_times(val, "val")
         feats = flat_features(train, "train")
         self.standardizer_ = Standardizer.fit(feats)
-        x = self.standardizer_(feats)
+        x = self.standardizer_.transform(feats)
         y = np.stack([d.endpoint for d in train]) - grasp_points(train)
-        x_val = self.standardizer_(flat_features(val, "val"))
+        x_val = self.standardizer_.transform(flat_features(val, "val"))
         end_val = np.stack([d.endpoint for d in val])
         grasp_val = grasp_points(val)
         self.val_errors_: dict[float, float] = {}
@@ -335,7 +335,7 @@ class RidgeBaseline:
         if not hasattr(self, "coef_"):
             raise _not_fitted(self.name)
         demos = check_demos(demos, "demos")
-        x = self.standardizer_(flat_features(demos, "demos"))
+        x = self.standardizer_.transform(flat_features(demos, "demos"))
         return grasp_points(demos) + x @ self.coef_ + self.intercept_
 
     def predict_trajectories(self, demos: list[Demonstration], n_steps: int = 100) -> np.ndarray:
@@ -370,7 +370,7 @@ class RidgeBaseline:
         }
         arrays = {
             "feature_mean": self.standardizer_.mean,
-            "feature_scale": self.standardizer_.scale,
+            "feature_scale": self.standardizer_.std,
             "coef": self.coef_,
             "intercept": self.intercept_,
             **_promp_arrays(self.promp_),

@@ -20,7 +20,7 @@ from dkmp.errors import InputError
 #: Dissection line position along the gallbladder (fraction of its length) at progress 0
 #: ("fully attached": only the neck is free, enough to grasp) and at progress 1 ("nearly
 #: separated": only the fundus is still attached).
-LINE_V_AT_START = 0.25
+LINE_V_AT_START = 0.4
 LINE_V_AT_END = 0.85
 
 #: Gallbladder half-width at its two ends, as a fraction of the widest half-width; the outline

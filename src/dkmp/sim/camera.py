@@ -66,8 +66,9 @@ class CameraConfig:
 
     def __post_init__(self) -> None:
         if self.width < 16 or self.height < 16:
-            raise InputError(f"camera: image size must be at least 16 x 16, got {self.width} x "
-                             f"{self.height}")
+            raise InputError(
+                f"camera: image size must be at least 16 x 16, got {self.width} x {self.height}"
+            )
         if self.max_points < 1:
             raise InputError(f"max_points: expected >= 1, got {self.max_points}")
 

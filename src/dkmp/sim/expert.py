@@ -61,7 +61,7 @@ class ExpertConfig:
     """
 
     sample_rate: float = 25.0
-    speed: tuple[float, float] = (0.012, 0.022)
+    speed: tuple[float, float] = (0.015, 0.028)
     target_fraction: tuple[float, float] = (0.6, 0.92)
     lateral_stretch: tuple[float, float] = (0.45, 0.8)
     lateral_follow: tuple[float, float] = (0.35, 0.75)
@@ -70,7 +70,7 @@ class ExpertConfig:
     ventral_follow: tuple[float, float] = (0.25, 0.6)
     bend_length: tuple[float, float] = (0.012, 0.03)
     wobble: float = 0.0012
-    margin_lateral: float = 0.0125
+    margin_lateral: float = 0.012
     margin_cranial: float = 0.007
     margin_ventral: float = 0.007
     middle_max_lateral: float = 0.006
@@ -191,8 +191,11 @@ def retract(
         t += dt_sample
         if stopping_at is None:
             ramp = min(1.0, t / accel_time)
-            speed = cruise * ramp * (1 + speed_ripple * np.sin(2 * np.pi * ripple_freq * t
-                                                                + ripple_phase))
+            speed = (
+                cruise
+                * ramp
+                * (1 + speed_ripple * np.sin(2 * np.pi * ripple_freq * t + ripple_phase))
+            )
             ds = speed * dt_sample
             # Direction turns smoothly from stretch to follow between bend_start and +bend.
             w = np.clip((arc - bend_start) / bend, 0.0, 1.0)
@@ -200,7 +203,9 @@ def retract(
             direction = _unit((1 - w) * stretch + w * follow)
             point = point + direction * ds
             arc += ds
-        wobble = cfg.wobble * np.sin(2 * np.pi * wobble_freq * t + wobble_phase) * min(1, arc / 0.01)
+        wobble = (
+            cfg.wobble * np.sin(2 * np.pi * wobble_freq * t + wobble_phase) * min(1, arc / 0.01)
+        )
         scene.command_grasper(point + wobble * lateral_axis)
         scene.step(steps)
         pos = scene.grasper_position()
@@ -212,8 +217,10 @@ def retract(
             magnitude = np.linalg.norm(force)
             strong = magnitude >= target
             at_limit = magnitude >= scene.material.force_limit
-            if (strong and rule_met(pos - grasp, next_class, cfg)) or at_limit or (
-                arc >= cfg.max_length
+            if (
+                (strong and rule_met(pos - grasp, next_class, cfg))
+                or at_limit
+                or (arc >= cfg.max_length)
             ):
                 reached = bool(strong)
                 stopping_at = len(times)

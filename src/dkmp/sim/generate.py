@@ -33,7 +33,7 @@ NEXT_U_RANGE: dict[str, tuple[float, float]] = {
 }
 #: Range of the grasp's across-coordinate and of its place on the free flap (neck=0, line=1).
 GRASP_U_RANGE = (-0.45, 0.45)
-GRASP_FRACTION_RANGE = (0.25, 0.5)
+GRASP_FRACTION_RANGE = (0.05, 0.3)
 #: Attempts per demonstration; a retry pulls more laterally (gain grows by LATERAL_RETRY_GAIN).
 MAX_ATTEMPTS = 6
 LATERAL_RETRY_GAIN = 0.35
@@ -72,7 +72,11 @@ def demo_spec(scenario: str, n_demos: int, seed: int, index: int) -> tuple[Scene
 
 
 def simulate_demo(
-    scenario: str, n_demos: int, seed: int, index: int, config: GenerationConfig = GenerationConfig()
+    scenario: str,
+    n_demos: int,
+    seed: int,
+    index: int,
+    config: GenerationConfig = GenerationConfig(),
 ) -> Demonstration:
     """Build the scene, photograph it, let the expert retract, and return the record."""
     spec, cls = demo_spec(scenario, n_demos, seed, index)

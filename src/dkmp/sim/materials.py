@@ -68,7 +68,9 @@ class Material:
             if not value > 0:
                 raise InputError(f"material {self.name}: {field_name} must be > 0, got {value}")
         if not 0 <= self.poisson < 0.5:
-            raise InputError(f"material {self.name}: poisson must be in [0, 0.5), got {self.poisson}")
+            raise InputError(
+                f"material {self.name}: poisson must be in [0, 0.5), got {self.poisson}"
+            )
         if self.damping < 0:
             raise InputError(f"material {self.name}: damping must be >= 0, got {self.damping}")
 
@@ -81,7 +83,7 @@ MATERIALS: dict[str, Material] = {
     # Latex gallbladder of the phantom: soft and loose (low modulus, thin wall).
     "latex-phantom": Material(
         name="latex-phantom",
-        young=2.5e5,
+        young=1.0e5,
         poisson=0.45,
         thickness=1.0e-3,
         damping=2.0e-3,
@@ -91,7 +93,7 @@ MATERIALS: dict[str, Material] = {
     # Porcine gallbladder wall, two livers from the abattoir: stiffer, and not the same.
     "porcine-a": Material(
         name="porcine-a",
-        young=4.0e5,
+        young=1.6e5,
         poisson=0.45,
         thickness=1.0e-3,
         damping=2.0e-3,
@@ -100,7 +102,7 @@ MATERIALS: dict[str, Material] = {
     ),
     "porcine-b": Material(
         name="porcine-b",
-        young=5.5e5,
+        young=2.2e5,
         poisson=0.45,
         thickness=1.0e-3,
         damping=2.0e-3,

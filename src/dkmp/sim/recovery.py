@@ -27,8 +27,10 @@ from dkmp.sim.scene import (
 )
 
 #: Classes told apart by colour; ``shaft`` stands for the near-grey instrument shafts.
-_REFERENCE = {name: COLOURS[name] for name in
-              ("tray", "liver", "gallbladder", "dissection_line", "grasper_tip", "instrument_tip")}
+_REFERENCE = {
+    name: COLOURS[name]
+    for name in ("tray", "liver", "gallbladder", "dissection_line", "grasper_tip", "instrument_tip")
+}
 _REFERENCE["shaft"] = (1.0, 1.0, 1.0)
 #: Points whose chroma (largest minus smallest channel, 0..1) is below this are grey: the
 #: instrument shafts (their hue is only noise).

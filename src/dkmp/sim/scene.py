@@ -161,7 +161,9 @@ class SceneSpec:
             if not -1.0 <= value <= 1.0:
                 raise InputError(f"{name}: expected a value in [-1, 1], got {value}")
         if not 0.0 <= self.grasp_fraction <= 1.0:
-            raise InputError(f"grasp_fraction: expected a value in [0, 1], got {self.grasp_fraction}")
+            raise InputError(
+                f"grasp_fraction: expected a value in [0, 1], got {self.grasp_fraction}"
+            )
 
 
 @dataclass(eq=False)
@@ -336,9 +338,7 @@ def scene_xml(
     line_pts = anatomy.surface(line_u, np.full_like(line_u, line_v))
     surface_next = anatomy.surface(np.array(spec.next_u), np.array(line_v))
     next_tip = surface_next + np.array([0.0, 0.0, INSTRUMENT_TIP_RADIUS])
-    landmarks = np.stack(
-        [anatomy.start_point(), line_pts[0], line_pts[-1], next_tip, grasp.copy()]
-    )
+    landmarks = np.stack([anatomy.start_point(), line_pts[0], line_pts[-1], next_tip, grasp.copy()])
 
     hdata, hsize, hpos = _hfield(anatomy)
     cx, cy, tray = anatomy.liver_center
@@ -347,8 +347,9 @@ def scene_xml(
     gdir = _unit(GRASPER_SHAFT_DIR)
     idir = _unit(INSTRUMENT_SHAFT_DIR)
     band = "\n".join(
-        _capsule(f"dissection_line_{k}", line_pts[k], line_pts[k + 1], LINE_RADIUS,
-                 "dissection_line")
+        _capsule(
+            f"dissection_line_{k}", line_pts[k], line_pts[k + 1], LINE_RADIUS, "dissection_line"
+        )
         for k in range(LINE_SEGMENTS)
     )
     eqs = "\n".join(
@@ -376,14 +377,21 @@ def scene_xml(
     <light name="key" directional="true" pos="0 0 1" dir="0.35 0.45 -0.8" castshadow="false"
            diffuse="0.65 0.65 0.65" specular="0 0 0"/>
     <geom name="tray" type="box" pos="{cx} {cy} {tray - 0.005}" size="0.3 0.25 0.005"
-          rgba="{_rgba('tray')}"/>
-    <geom name="liver" type="hfield" hfield="liver" pos="{_fmt(hpos)}" rgba="{_rgba('liver')}"/>
+          rgba="{_rgba("tray")}"/>
+    <geom name="liver" type="hfield" hfield="liver" pos="{_fmt(hpos)}" rgba="{_rgba("liver")}"/>
     {band}
     <body name="instrument" pos="{_fmt(next_tip)}">
       <geom name="instrument_tip" type="sphere" size="{INSTRUMENT_TIP_RADIUS}"
-            rgba="{_rgba('instrument_tip')}"/>
-      {_capsule("instrument", idir * INSTRUMENT_TIP_RADIUS * 1.5, idir * SHAFT_LENGTH,
-                SHAFT_RADIUS * 0.7, "instrument")}
+            rgba="{_rgba("instrument_tip")}"/>
+      {
+        _capsule(
+            "instrument",
+            idir * INSTRUMENT_TIP_RADIUS * 1.5,
+            idir * SHAFT_LENGTH,
+            SHAFT_RADIUS * 0.7,
+            "instrument",
+        )
+    }
     </body>
     <body name="grasper" pos="{_fmt(grasp)}">
       <joint name="grasper_x" type="slide" axis="1 0 0"/>
@@ -394,13 +402,16 @@ def scene_xml(
         <inertial pos="0 0 0" mass="1e-4" diaginertia="1e-9 1e-9 1e-9"/>
         <site name="wrist" size="0.001"/>
         <geom name="grasper_tip" type="sphere" size="{GRASPER_TIP_RADIUS}"
-              rgba="{_rgba('grasper_tip')}"/>
-        {_capsule("grasper", gdir * GRASPER_TIP_RADIUS * 1.2, gdir * SHAFT_LENGTH,
-                  SHAFT_RADIUS, "grasper")}
+              rgba="{_rgba("grasper_tip")}"/>
+        {
+        _capsule(
+            "grasper", gdir * GRASPER_TIP_RADIUS * 1.2, gdir * SHAFT_LENGTH, SHAFT_RADIUS, "grasper"
+        )
+    }
       </body>
     </body>
     <flexcomp name="gb" type="direct" dim="2" dof="full" radius="0.0005"
-              mass="{material.mass}" rgba="{_rgba('gallbladder')}"
+              mass="{material.mass}" rgba="{_rgba("gallbladder")}"
               point="{_fmt(pts)}" element="{_fmt(tris)}">
       <elasticity young="{material.young}" poisson="{material.poisson}"
                   thickness="{material.thickness}" damping="{material.damping}"
