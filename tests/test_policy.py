@@ -52,6 +52,8 @@ def test_prediction_starts_at_grasp_and_ends_at_endpoint(trained_policy, landmar
     np.testing.assert_allclose(pred.mean[0], landmarks[4], atol=3e-4)
     np.testing.assert_allclose(pred.mean[-1], pred.endpoint, atol=3e-3)
     assert pred.std[50].min() > pred.std[0].max()
+    # The precomputed affine map of the default phases equals conditioning + basis.
+    np.testing.assert_allclose(pred.mean, pred.weights.mean_trajectory(pred.phases), atol=1e-12)
     batch = np.stack([landmarks, landmarks + 0.002])
     bp = trained_policy.predict(batch, n_steps=20)
     assert bp.mean.shape == (2, 20, 3)

@@ -159,3 +159,15 @@ def test_resample_linear():
     t = np.array([0.0, 1.0, 3.0])
     y = np.array([[0.0, 0, 0], [1.0, 0, 0], [3.0, 0, 0]])
     np.testing.assert_allclose(resample(t, y, 4)[:, 0], [0.0, 1.0, 2.0, 3.0])
+
+
+def test_trajectory_map_equals_conditioning():
+    rng = np.random.default_rng(5)
+    *_, trajs, times = _sampled_demos(rng, n_demos=30)
+    promp = ProMP().fit(trajs, times)
+    cond = promp.conditioner([0.0, 1.0], np.stack([1e-8 * np.eye(3), 1e-6 * np.eye(3)]))
+    z = np.linspace(0, 1, 13)
+    offset, gain = cond.trajectory_map(z)
+    values = rng.normal(0, 0.05, (4, 2, 3))
+    via_map = (values.reshape(4, -1) @ gain + offset).reshape(4, 13, 3)
+    np.testing.assert_allclose(via_map, cond(values).mean_trajectory(z), atol=1e-12)

@@ -184,7 +184,7 @@ def compute_features(
         Rows f1..f7 as named in :data:`FEATURE_NAMES`.
     """
     arr = validate_landmarks(points, limits) if limits is not None else np.asarray(points, float)
-    return np.einsum("fl,...ld->...fd", _FEATURE_OPERATOR, arr)
+    return _FEATURE_OPERATOR @ arr  # (7, 5) @ (..., 5, 3) → (..., 7, 3)
 
 
 @dataclass(frozen=True, eq=False)

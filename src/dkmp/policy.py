@@ -66,7 +66,7 @@ class DKMPConfig:
     n_basis: int = 10
     basis_width: float | None = None
     em_max_iter: int = 100
-    em_tol: float = 1e-3
+    em_tol: float = 1e-4
     prior_weight_var: float = 1e-6
     n_steps: int = 100
     start_std: float = 1e-4
@@ -255,6 +255,10 @@ class DKMPPolicy:
         cfg = self.config
         covs = np.stack([cfg.start_std**2 * np.eye(3), cfg.end_std**2 * np.eye(3)])
         self._conditioner = self.promp.conditioner(np.array([0.0, 1.0]), covs)
+        # The mean trajectory at the default phases is affine in (grasp point, endpoint):
+        # one matrix product per prediction instead of evaluating the basis each time.
+        self._default_phases = np.linspace(0.0, 1.0, cfg.n_steps)
+        self._traj_offset, self._traj_gain = self._conditioner.trajectory_map(self._default_phases)
 
     def predict_endpoint(self, landmarks: Landmarks | np.ndarray) -> np.ndarray:
         """Endpoint ``p_end = g_θ(f)`` for (5, 3) or (N, 5, 3) landmarks → (3,) or (N, 3)."""
@@ -294,10 +298,16 @@ class DKMPPolicy:
             raise InputError(f"n_steps: expected an integer >= 2, got {n_steps}")
         values = np.stack([pts[..., GRASP, :], endpoint], axis=-2)  # (..., 2, 3)
         dist = self._conditioner(values)
-        z = np.arange(n_steps) / (n_steps - 1.0)  # equally spaced phases; faster than linspace
+        if n_steps == self.config.n_steps:
+            z = self._default_phases
+            flat = values.reshape(*values.shape[:-2], -1) @ self._traj_gain + self._traj_offset
+            mean = flat.reshape(*flat.shape[:-1], n_steps, 3)
+        else:
+            z = np.linspace(0.0, 1.0, n_steps)
+            mean = dist.mean_trajectory(z)
         return Prediction(
             phases=z,
-            mean=dist.mean_trajectory(z),
+            mean=mean,
             endpoint=endpoint,
             features=feats,
             weights=dist,

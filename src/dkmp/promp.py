@@ -243,8 +243,11 @@ class ProMP:
     max_iter : int
         Largest number of EM iterations.
     tol : float
-        Stop when the objective improves by less than ``tol`` nats per demonstration in one
-        iteration (like scikit-learn's mixture models).
+        Stop when the objective improves by less than ``tol`` nats per scalar observation in
+        one iteration (scale-free, like scikit-learn's per-sample criterion for mixtures).  EM
+        has a long, flat tail here: on 250 demonstrations of 100 steps the default stops after
+        some 20 iterations with the mean movement within 1 mm and the spread within 1 % of the
+        fully converged solution (see ``benchmarks/bench_core.py``).
     prior_weight_var : float
         Scale of the inverse-Wishart prior on ``Σ_w``: with no data the prior's mode is
         ``prior_weight_var · I``.  In squared metres; the default, (1 mm)², keeps the covariance
@@ -275,7 +278,7 @@ class ProMP:
         width: float | None = None,
         *,
         max_iter: int = 100,
-        tol: float = 1e-3,
+        tol: float = 1e-4,
         prior_weight_var: float = 1e-6,
         prior_dof: float | None = None,
         prior_noise_var: float = 1e-8,
@@ -478,6 +481,7 @@ class ProMP:
         big_g = self._block_diag(gram)  # (G, K, K)
         n_demos, k = proj.shape
         group_size = np.bincount(group, minlength=gram.shape[0]).astype(float)
+        n_obs = counts.sum()
         eye = np.eye(k)
         psi0 = self.prior_weight_var * (self.prior_dof + k + 1) * eye
         a0 = 0.5 * self.prior_noise_count
@@ -537,7 +541,7 @@ class ProMP:
                 - b0 / noise
             )
             objective.append(float(loglik + log_prior))
-            if len(objective) > 1 and (objective[-1] - objective[-2]) / n_demos < self.tol:
+            if len(objective) > 1 and (objective[-1] - objective[-2]) / n_obs < self.tol:
                 break
 
             # M-step.
@@ -719,3 +723,22 @@ class ProMPConditioner:
         """Posterior for values of shape (M, D) or (N, M, D)."""
         y = self.promp._check_values(self.phases, values)
         return self.promp._posterior(self.h, self.gain_t, self.cov, y)
+
+    def trajectory_map(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The posterior mean trajectory at phases ``z`` as an affine map of the values.
+
+        ``μ' = μ_w + (y - H μ_w) Lᵀ`` is affine in ``y``, and so is ``Ψ(z) μ'``; with the
+        returned ``offset`` and ``gain`` the mean trajectory of values ``y`` of shape
+        (..., M, D) is ``offset + y.reshape(..., M·D) @ gain``, reshaped to (..., T, D).
+
+        Returns
+        -------
+        offset : ndarray, shape (T·D,)
+        gain : ndarray, shape (M·D, T·D)
+        """
+        promp = self.promp
+        offset_w = promp.mean_ - (self.h @ promp.mean_) @ self.gain_t  # (K,)
+        rows = np.vstack([offset_w, self.gain_t])  # (1 + M·D, K)
+        traj = promp.trajectory(rows, z)  # (1 + M·D, T, D)
+        flat = traj.reshape(traj.shape[0], -1)
+        return flat[0], flat[1:]
