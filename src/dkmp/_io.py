@@ -14,6 +14,18 @@ from typing import Any
 from dkmp.errors import OutputExistsError
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def _default_mode(path: Path, directory: bool) -> None:
+    """Give a temporary file or directory the permissions a plain open() would have given
+    (mkstemp and mkdtemp create them private to the owner)."""
+    os.chmod(path, (0o777 if directory else 0o666) & ~_umask())
+
+
 def check_writable(path: str | os.PathLike, force: bool) -> Path:
     """Return ``path`` as a Path; raise if it exists and ``force`` is false."""
     path = Path(path)
@@ -35,6 +47,7 @@ def atomic_path(path: str | os.PathLike, force: bool = False) -> Iterator[Path]:
     tmp_path = Path(tmp)
     try:
         yield tmp_path
+        _default_mode(tmp_path, directory=False)
         os.replace(tmp_path, path)
     finally:
         if tmp_path.exists():
@@ -52,6 +65,9 @@ def atomic_directory(path: str | os.PathLike, force: bool = False) -> Iterator[P
     tmp_path = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
     try:
         yield tmp_path
+        _default_mode(tmp_path, directory=True)
+        for child in tmp_path.rglob("*"):
+            _default_mode(child, directory=child.is_dir())
         if path.exists():
             old = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".old", dir=path.parent))
             old.rmdir()

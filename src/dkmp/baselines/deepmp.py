@@ -76,6 +76,10 @@ class DeepMPConfig:
 
     Parameters
     ----------
+    crop : (int, int, int, int) or None
+        ``(top, left, height, width)`` of the image region to use, in source pixels, before
+        resizing; ``None`` uses the whole image.  Simulated datasets store theirs as
+        ``metadata["image_roi"]`` (the region that holds the gallbladder and both tools).
     image_size : int
         Side ``S`` in pixels the RGB image is resized to (a multiple of 8).  The paper-faithful
         DeepMP uses 256 (a 32×32×3 latent); the default is 128 (16×16×3) because training at 256
@@ -100,6 +104,7 @@ class DeepMPConfig:
     """
 
     image_size: int = 128
+    crop: tuple[int, int, int, int] | None = None
     autoencoder_epochs: int = 100
     head_epochs: int = 300
     batch_size: int = 16
@@ -113,6 +118,17 @@ class DeepMPConfig:
     progress: bool = True
 
     def __post_init__(self) -> None:
+        if self.crop is not None:
+            try:
+                crop = tuple(int(v) for v in self.crop)
+            except (TypeError, ValueError):
+                crop = ()
+            if len(crop) != 4 or min(crop[:2]) < 0 or min(crop[2:]) < 1:
+                raise InputError(
+                    f"crop: expected (top, left, height, width) with height, width >= 1, got "
+                    f"{self.crop!r}"
+                )
+            object.__setattr__(self, "crop", crop)  # JSON gives a list; keep it a tuple
         for name in (
             "autoencoder_epochs",
             "head_epochs",
@@ -256,8 +272,12 @@ class DeepMPHead(nn.Module):
 # Images
 
 
-def preprocess_images(demos: list[Demonstration], image_size: int) -> torch.Tensor:
-    """The scene images as a float tensor in [0, 1], resized to ``image_size`` square.
+def preprocess_images(
+    demos: list[Demonstration],
+    image_size: int,
+    crop: tuple[int, int, int, int] | None = None,
+) -> torch.Tensor:
+    """The scene images as a float tensor in [0, 1], cropped and resized to ``image_size``.
 
     Resizing is bilinear with antialiasing (so down-scaling averages pixels instead of
     aliasing).  The caller's images are not changed.
@@ -267,6 +287,8 @@ def preprocess_images(demos: list[Demonstration], image_size: int) -> torch.Tens
     demos : list of Demonstration
         Each with ``image`` of shape (H, W, 3), uint8 (any H, W).
     image_size : int
+    crop : (top, left, height, width) or None
+        Region of each image to keep before resizing.
 
     Returns
     -------
@@ -288,6 +310,14 @@ def preprocess_images(demos: list[Demonstration], image_size: int) -> torch.Tens
                 f"demos[{i}].image: the image is empty (shape {img.shape}); DeepMP needs the "
                 "RGB images (read the dataset with images=True)"
             )
+        if crop is not None:
+            top, left, h, w = crop
+            if top < 0 or left < 0 or top + h > img.shape[0] or left + w > img.shape[1]:
+                raise InputError(
+                    f"demos[{i}].image: crop {tuple(crop)} (top, left, height, width) does not "
+                    f"fit the image of shape {img.shape}"
+                )
+            img = img[top : top + h, left : left + w]
         t = torch.from_numpy(np.array(img, dtype=np.float32)).permute(2, 0, 1)[None] / _PIXEL_MAX
         if t.shape[-2:] != (image_size, image_size):
             t = F.interpolate(
@@ -359,8 +389,8 @@ class DeepMP:
             raise InputError(f"train: expected at least 2 demonstrations, got {len(train)}")
         check_times(train, "train")
         check_times(val, "val")
-        x_train = preprocess_images(train, cfg.image_size)
-        x_val = preprocess_images(val, cfg.image_size)
+        x_train = preprocess_images(train, cfg.image_size, cfg.crop)
+        x_val = preprocess_images(val, cfg.image_size, cfg.crop)
 
         promp = ProMP(n_dims=3, n_basis=cfg.n_basis)
         both = train + val
@@ -546,7 +576,7 @@ class DeepMP:
     def encode(self, demos: list[Demonstration]) -> np.ndarray:
         """Autoencoder latents of the scene images, shape (N, 3, S/8, S/8)."""
         self._check_fitted()
-        x = preprocess_images(demos, self.config.image_size)
+        x = preprocess_images(demos, self.config.image_size, self.config.crop)
         with torch.no_grad():
             return torch.cat(
                 [self.autoencoder_.encode(c) for c in x.split(INFERENCE_CHUNK)]
@@ -555,7 +585,7 @@ class DeepMP:
     def reconstruct(self, demos: list[Demonstration]) -> np.ndarray:
         """Autoencoder reconstructions, shape (N, S, S, 3), float in [0, 1]."""
         self._check_fitted()
-        x = preprocess_images(demos, self.config.image_size)
+        x = preprocess_images(demos, self.config.image_size, self.config.crop)
         with torch.no_grad():
             rec = torch.cat([self.autoencoder_(c) for c in x.split(INFERENCE_CHUNK)])
         return rec.permute(0, 2, 3, 1).numpy()
@@ -563,7 +593,7 @@ class DeepMP:
     def predict_weights(self, demos: list[Demonstration]) -> np.ndarray:
         """Predicted ProMP weights (dimension-major), shape (N, 30)."""
         self._check_fitted()
-        x = preprocess_images(demos, self.config.image_size)
+        x = preprocess_images(demos, self.config.image_size, self.config.crop)
         with torch.no_grad():
             out = torch.cat(
                 [self.head_(self.autoencoder_.encode(c)) for c in x.split(INFERENCE_CHUNK)]

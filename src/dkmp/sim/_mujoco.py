@@ -1,18 +1,25 @@
 """Import MuJoCo with a headless OpenGL backend chosen before the import.
 
-``MUJOCO_GL`` must be set before :mod:`mujoco` is first imported; every module of
-:mod:`dkmp.sim` imports MuJoCo through :func:`load` so that the default (EGL, with OSMesa as the
-fallback) is in place. A value the user set is respected.
+``MUJOCO_GL`` must be set before :mod:`mujoco` is first imported anywhere in the process;
+importing :mod:`dkmp.sim` sets the default (EGL, with OSMesa as the fallback when no EGL library
+is found) and every module of :mod:`dkmp.sim` imports MuJoCo through :func:`load`. A value the
+user set is respected.
 """
 
 from __future__ import annotations
 
-import importlib.util
 import os
 from types import ModuleType
 
 #: Headless backends in order of preference: EGL (GPU or Mesa's EGL), then software OSMesa.
 GL_BACKENDS: tuple[str, ...] = ("egl", "osmesa")
+
+
+def set_gl_default() -> str:
+    """Set ``MUJOCO_GL`` to the first available headless backend unless it is set; return it."""
+    if "MUJOCO_GL" not in os.environ:
+        os.environ["MUJOCO_GL"] = _first_available_backend()
+    return os.environ["MUJOCO_GL"]
 
 
 def load() -> ModuleType:
@@ -23,17 +30,13 @@ def load() -> ModuleType:
     ImportError
         MuJoCo is not installed (``pip install dkmp[sim]``).
     """
-    if "MUJOCO_GL" not in os.environ:
-        os.environ["MUJOCO_GL"] = _first_available_backend()
+    set_gl_default()
     import mujoco
 
     return mujoco
 
 
 def _first_available_backend() -> str:
-    spec = importlib.util.find_spec("OpenGL")
-    if spec is None:
-        return GL_BACKENDS[0]
     for backend in GL_BACKENDS:
         if _backend_library_present(backend):
             return backend

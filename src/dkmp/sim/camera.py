@@ -54,6 +54,11 @@ class CameraConfig:
         The stored cloud is randomly subsampled to at most this many points.
     crop_margin : float
         Keep only points within this distance (m) of the gallbladder's bounding box in x, y.
+    image_roi : tuple of 4 int
+        ``(top, left, height, width)`` in pixels: the part of the image that holds the
+        gallbladder, the dissection line and both instrument tips in every simulated scene
+        (checked by a test on the segmentation). Stored in the dataset's metadata, so an
+        image-based method (DeepMP) can crop to it instead of spending its pixels on drape.
     """
 
     width: int = 640
@@ -63,6 +68,7 @@ class CameraConfig:
     depth_noise: float | None = None
     max_points: int = 20000
     crop_margin: float = 0.045
+    image_roi: tuple[int, int, int, int] = (105, 238, 160, 160)
 
     def __post_init__(self) -> None:
         if self.width < 16 or self.height < 16:
@@ -71,6 +77,12 @@ class CameraConfig:
             )
         if self.max_points < 1:
             raise InputError(f"max_points: expected >= 1, got {self.max_points}")
+        top, left, h, w = self.image_roi
+        if min(top, left) < 0 or h < 1 or w < 1 or top + h > self.height or left + w > self.width:
+            raise InputError(
+                f"image_roi: expected (top, left, height, width) inside the {self.width} x "
+                f"{self.height} image, got {self.image_roi}"
+            )
 
     @property
     def focal_px(self) -> float:
@@ -108,6 +120,10 @@ class CameraConfig:
         xy = " ".join(f"{v:.6g}" for v in np.concatenate([rot[:, 0], rot[:, 1]]))
         pos = " ".join(f"{v:.6g}" for v in self.position)
         return f'<camera name="zed2" pos="{pos}" xyaxes="{xy}" fovy="{self.fovy_deg:.6g}"/>'
+
+
+#: The default camera (frozen, safe to share).
+DEFAULT_CAMERA = CameraConfig()
 
 
 @dataclass(eq=False)

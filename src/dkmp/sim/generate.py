@@ -37,6 +37,8 @@ GRASP_FRACTION_RANGE = (0.05, 0.3)
 #: Attempts per demonstration; a retry pulls more laterally (gain grows by LATERAL_RETRY_GAIN).
 MAX_ATTEMPTS = 6
 LATERAL_RETRY_GAIN = 0.35
+#: Smallest dataset that gets the paper split stored (one per class in each split).
+MIN_SPLIT_DEMOS = 9
 #: Version of the generator, stored in the metadata.
 GENERATOR_VERSION = 1
 
@@ -191,7 +193,8 @@ def generate_dataset(
     Returns
     -------
     DemonstrationSet
-        Demonstrations in index order, with ``with_paper_split(seed)`` applied.
+        Demonstrations in index order, with ``with_paper_split(seed)`` applied (no split for
+        fewer than nine demonstrations).
     """
     _check(scenario, n_demos, n_workers)
     demos: list[Demonstration | None] = [None] * n_demos
@@ -217,9 +220,12 @@ def generate_dataset(
         "n_demos": n_demos,
         "specimens": list(SPECIMENS[scenario]),
         "camera": asdict(config.camera),
+        "image_roi": list(config.camera.image_roi),
         "scene": asdict(config.scene),
         "expert": asdict(config.expert),
         "seconds": round(time.perf_counter() - start, 3),
     }
     dataset = DemonstrationSet([d for d in demos if d is not None], metadata=metadata)
+    if n_demos < MIN_SPLIT_DEMOS:
+        return dataset  # too few to split (three classes x three splits)
     return dataset.with_paper_split(int(seed))

@@ -7,23 +7,24 @@ modulus, Poisson ratio, wall thickness, damping and mass, and the scenario's for
 Force-displacement behaviour
 ----------------------------
 Measured with :func:`dkmp.sim.calibration.force_displacement` on the reference scene (the
-specimen's own anatomy, dissection progress 0.5, grasp on the flap's midline halfway between the
-neck and the dissection line, grasper moved quasi-statically along the unit direction
-``(0, 1, 1)/sqrt(2)``, i.e. cranially and ventrally). Tissue force magnitude in newtons:
+specimen's own anatomy, dissection progress 0.5, grasp on the flap's midline near the neck,
+grasper moved quasi-statically at 10 mm/s along the unit direction ``(0.5, 0.3, 1)`` normalised,
+i.e. ventrally, a little cranially and to the right, then settled 0.3 s). Tissue force
+magnitude in newtons (:data:`REFERENCE_CURVES`; the tests accept +-:data:`REFERENCE_BAND`):
 
-==============  ========  ========  ========  ==========
-preset           10 mm     20 mm     30 mm    force limit
-==============  ========  ========  ========  ==========
-latex-phantom    see :data:`REFERENCE_CURVES`            4.0 N
-porcine-a        (stiffer: more force at every displacement) 2.5 N
-porcine-b
-==============  ========  ========  ========  ==========
+==============  =========  ======  ======  ======  ======  ===========
+preset          specimen   10 mm   20 mm   30 mm   40 mm   force limit
+==============  =========  ======  ======  ======  ======  ===========
+latex-phantom   phantom-1  0.040   0.160   0.387   0.886   4.0 N
+porcine-a       liver-a    0.061   0.283   0.708   1.684   2.5 N
+porcine-b       liver-b    0.149   0.565   1.519   3.397   2.5 N
+==============  =========  ======  ======  ======  ======  ===========
 
-:data:`REFERENCE_CURVES` holds the measured values with their tolerance band; the tests check
-the simulator against it, so a change to the tissue model that moves the curve fails loudly.
-The force rises with stretch (monotone, convex at first: a lifted membrane stiffens as it
-straightens), and the ex vivo presets give more force than the phantom at the same displacement,
-so the phantom's expert pulls farther (more spread trajectories) to reach its tension.
+The force rises with stretch, faster than linearly (a lifted membrane stiffens as it
+straightens); in-plane (lateral) pulls are stiffer than lifts. The ex vivo presets give more
+force than the phantom at the same displacement, so the phantom's expert pulls farther (its
+trajectories are more spread out) although its force limit is higher. (The curves include the
+specimens' different anatomy, not only the modulus.)
 """
 
 from __future__ import annotations
@@ -110,6 +111,19 @@ MATERIALS: dict[str, Material] = {
         force_limit=EX_VIVO_FORCE_LIMIT,
     ),
 }
+
+
+#: Reference force-displacement curves (see the module docstring): displacements in metres and
+#: force magnitudes in newtons per specimen.
+REFERENCE_DISPLACEMENTS: tuple[float, ...] = (0.01, 0.02, 0.03, 0.04)
+REFERENCE_CURVES: dict[str, tuple[float, ...]] = {
+    "phantom-1": (0.040, 0.160, 0.387, 0.886),
+    "liver-a": (0.061, 0.283, 0.708, 1.684),
+    "liver-b": (0.149, 0.565, 1.519, 3.397),
+}
+#: Relative tolerance of the stated curves (covers small numerical changes across MuJoCo 4.0.x
+#: patch releases, not a change of the tissue model).
+REFERENCE_BAND = 0.2
 
 
 def get_material(name: str) -> Material:

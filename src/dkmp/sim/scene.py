@@ -35,7 +35,7 @@ import numpy as np
 from dkmp.errors import InputError
 from dkmp.sim import _mujoco
 from dkmp.sim.anatomy import Anatomy, check_progress, get_anatomy
-from dkmp.sim.camera import CameraConfig
+from dkmp.sim.camera import DEFAULT_CAMERA, CameraConfig
 from dkmp.sim.materials import Material, get_material
 
 #: Object ids written into geom/flex names; the segmentation stores these per pixel.
@@ -111,7 +111,7 @@ class SceneConfig:
     n_across: int = 9
     n_free_rows: int = 9
     n_attached_rows: int = 5
-    timestep: float = 0.002
+    timestep: float = 0.004
     grasper_mass: float = 0.2
     grasper_kp: float = 4000.0
     jaw_neighbours: bool = True
@@ -312,7 +312,7 @@ def _hfield(anatomy: Anatomy) -> tuple[np.ndarray, tuple[float, float, float, fl
 
 
 def scene_xml(
-    spec: SceneSpec, cfg: SceneConfig = SceneConfig(), camera: CameraConfig = CameraConfig()
+    spec: SceneSpec, cfg: SceneConfig = SceneConfig(), camera: CameraConfig = DEFAULT_CAMERA
 ) -> tuple[str, dict]:
     """MJCF text of the scene and the geometry it was made from (see :func:`build_scene`)."""
     anatomy = get_anatomy(spec.scenario, spec.specimen)
@@ -446,7 +446,7 @@ def scene_xml(
 
 
 def build_scene(
-    spec: SceneSpec, config: SceneConfig = SceneConfig(), camera: CameraConfig = CameraConfig()
+    spec: SceneSpec, config: SceneConfig = SceneConfig(), camera: CameraConfig = DEFAULT_CAMERA
 ) -> Scene:
     """Compile the scene of ``spec`` and return it at rest (after one ``mj_forward``).
 
