@@ -59,6 +59,8 @@ PAPER_SUCCESS: dict[tuple[str, str], float] = {
 #: DKMP's prediction time on CPU reported in Sec. IV.B (ms).
 PAPER_INFERENCE_MS = {"phantom": 3.4, "ex-vivo": 5.3}
 PAPER_SIZES = {"phantom": 252, "ex-vivo": 270}
+#: Test-set sizes of the paper (Sec. IV.A), used for the standard errors of its Table I.
+PAPER_TEST_SIZES = {"phantom": 27, "ex-vivo": 36}
 #: Ratio of cross-domain to in-domain endpoint error above which we call the paper's
 #: degradation under domain shift reproduced (the paper's own ratio is 3.7).
 DEGRADATION_SEEN = 1.5
@@ -71,8 +73,9 @@ than from people, so in-domain errors mostly measure how well each method recove
 rule; (2) phantom and ex vivo differ here only in the material presets, specimen geometry and force
 limit we chose, so the size of the domain shift is a property of those presets, not of real
 tissue; (3) the direction rating is a fixed rule on the displacement, not a surgeon looking at
-plots; (4) DeepMP sees a rendered image without lighting changes or occlusion, and runs at a
-reduced image size on the CPU (see its configuration in metrics.json)."""
+plots; (4) DeepMP sees a rendered image without lighting changes or occlusion, rendered in the
+same colours for both scenarios (the paper's silicone phantom and porcine livers look very
+different), and runs at a reduced image size on the CPU (see the note above the table)."""
 
 DatasetSource = Callable[[str, int, int], DemonstrationSet]
 """``source(scenario, n_demos, seed)`` → a dataset with its split stored."""
@@ -211,7 +214,9 @@ def _run_seed(
             f"({run.stage_seconds[f'data {scenario}']:.1f} s)"
         )
         if data_dir is not None:
+            t0 = time.perf_counter()
             write_dataset(data_dir / f"{scenario}-seed{seed}.h5", datasets[scenario], force=True)
+            run.stage_seconds[f"write {scenario} data"] = time.perf_counter() - t0
     for trained_on in SCENARIOS:
         train = datasets[trained_on].subset("train")
         val = datasets[trained_on].subset("val")
@@ -365,6 +370,15 @@ def _find(summary: dict[str, Any], evaluated_on: str, trained_on: str, method: s
     return None
 
 
+def _verdict(mean_a: float, std_a: float, mean_b: float, std_b: float, n: int) -> str:
+    """'comparable' unless the mean errors of DKMP (a) and DeepMP (b) differ by more than
+    two standard errors of their difference (n test cases each)."""
+    se = np.sqrt((std_a**2 + std_b**2) / max(n, 1))
+    if abs(mean_a - mean_b) <= 2 * se:
+        return "comparable"
+    return "DKMP better" if mean_a < mean_b else "DeepMP better"
+
+
 def _comparisons(summary: dict[str, Any]) -> list[str]:
     """Plain statements of where our numbers agree with the paper's, computed, not written."""
     out = []
@@ -382,12 +396,21 @@ def _comparisons(summary: dict[str, Any]) -> list[str]:
                 f"{100 * PAPER_SUCCESS[(evaluated_on, trained_on)]:.0f} %."
             )
         if d is not None and m is not None:
-            ours = "DKMP" if d["endpoint_mm"] < m["endpoint_mm"] else "DeepMP"
-            pd, pm = (PAPER_TABLE[(evaluated_on, trained_on, k)][0] for k in ("DKMP", "DeepMP"))
-            paper = "DKMP" if pd < pm else "DeepMP"
+            pd, sd, *_ = PAPER_TABLE[(evaluated_on, trained_on, "DKMP")]
+            pm, sm, *_ = PAPER_TABLE[(evaluated_on, trained_on, "DeepMP")]
+            n_paper = PAPER_TEST_SIZES[evaluated_on]
+            ours = _verdict(
+                d["endpoint_mm"],
+                d["endpoint_std_mm"],
+                m["endpoint_mm"],
+                m["endpoint_std_mm"],
+                d["n_test"],
+            )
+            paper = _verdict(pd, sd, pm, sm, n_paper)
             out.append(
-                f"{label}, lower endpoint error: {ours} here, {paper} in the paper "
-                f"({'agrees' if ours == paper else 'disagrees'})."
+                f"{label}, DKMP against DeepMP: {ours} here ({d['endpoint_mm']:.1f} vs "
+                f"{m['endpoint_mm']:.1f} mm), {paper} in the paper ({pd} vs {pm} mm) — "
+                f"{'agrees' if ours == paper else 'disagrees'}."
             )
     d_in = _find(summary, "ex-vivo", "ex-vivo", "DKMP")
     d_x = _find(summary, "ex-vivo", "phantom", "DKMP")
