@@ -106,8 +106,20 @@ def test_errors_are_one_line_and_nothing_is_overwritten(trained, capsys):
     assert "no such directory" in capsys.readouterr().err
 
 
+def test_argument_errors_are_one_line(trained, capsys):
+    root, data = trained
+    with pytest.raises(SystemExit) as exc:
+        main(["train", "--data", str(data), "--out", str(root / "x"), "--epochs", "0"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--epochs" in err and "expected a number >= 1" in err
+    assert main(["predict", "--model", str(root / "model"), "--landmarks", str(root)]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and str(root) in err
+
+
 def test_help_for_every_command(capsys):
-    for cmd in ("train", "evaluate", "predict", "demo"):
+    for cmd in ("train", "evaluate", "predict", "demo", "reproduce", "simulate"):
         with pytest.raises(SystemExit) as exc:
             main([cmd, "--help"])
         assert exc.value.code == 0

@@ -111,6 +111,15 @@ def test_paper_splits(scenario, n, sizes):
     assert not np.array_equal(splits["test"], other["test"])
 
 
+def test_split_sizes_not_divisible_by_three():
+    classes = [("left", "middle", "right")[i % 3] for i in range(12)]
+    splits = make_splits(classes, ["a"] * 12, (8, 2, 2), seed=0)
+    assert [len(splits[k]) for k in ("train", "val", "test")] == [8, 2, 2]
+    for k in ("train", "val", "test"):
+        counts = collections.Counter(classes[i] for i in splits[k])
+        assert max(counts.values()) - min(counts.get(c, 0) for c in set(classes)) <= 1
+
+
 def test_split_rejects_unbalanced_classes():
     with pytest.raises(DatasetError, match="class 'left'"):
         make_splits(["left"] * 4 + ["middle"] * 3 + ["right"] * 2, ["a"] * 9, (3, 3, 3), 0)

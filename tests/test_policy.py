@@ -53,7 +53,8 @@ def test_prediction_starts_at_grasp_and_ends_at_endpoint(trained_policy, landmar
     np.testing.assert_allclose(pred.mean[-1], pred.endpoint, atol=3e-3)
     assert pred.std[50].min() > pred.std[0].max()
     # The precomputed affine map of the default phases equals conditioning + basis.
-    np.testing.assert_allclose(pred.mean, pred.weights.mean_trajectory(pred.phases), atol=1e-12)
+    via_basis = pred.weights.mean_trajectory(pred.phases) + pred.origin
+    np.testing.assert_allclose(pred.mean, via_basis, atol=1e-12)
     batch = np.stack([landmarks, landmarks + 0.002])
     bp = trained_policy.predict(batch, n_steps=20)
     assert bp.mean.shape == (2, 20, 3)
@@ -113,3 +114,26 @@ def test_untrained_and_bad_landmarks(trained_policy):
         DKMPPolicy().predict(np.zeros((5, 3)))
     with pytest.raises(InputError, match="'left' and 'right'"):
         trained_policy.predict(np.zeros((5, 3)))
+
+
+def test_prediction_moves_with_the_scene(trained_policy, landmarks):
+    """In the grasp frame, shifting every landmark shifts the whole trajectory by the same."""
+    shift = np.array([0.05, -0.03, 0.01])
+    a, b = trained_policy.predict(landmarks), trained_policy.predict(landmarks + shift)
+    np.testing.assert_allclose(b.mean, a.mean + shift, atol=1e-9)
+    samples = a.sample_trajectories(3, random_state=0)
+    assert samples.shape == (3, 100, 3)
+    np.testing.assert_allclose(samples[:, 0], np.broadcast_to(landmarks[4], (3, 3)), atol=1e-3)
+
+
+def test_world_frame_is_available(toy_phantom, fast_config, landmarks):
+    from dataclasses import replace
+
+    world = DKMPPolicy(replace(fast_config, frame="world")).fit(
+        toy_phantom.subset("train"), toy_phantom.subset("val")
+    )
+    pred = world.predict(landmarks)
+    np.testing.assert_allclose(pred.mean[0], landmarks[4], atol=3e-4)
+    assert np.all(pred.origin == 0)
+    with pytest.raises(InputError, match="frame"):
+        replace(fast_config, frame="robot")

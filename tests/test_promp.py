@@ -171,3 +171,38 @@ def test_trajectory_map_equals_conditioning():
     values = rng.normal(0, 0.05, (4, 2, 3))
     via_map = (values.reshape(4, -1) @ gain + offset).reshape(4, 13, 3)
     np.testing.assert_allclose(via_map, cond(values).mean_trajectory(z), atol=1e-12)
+
+
+def test_em_objective_equals_brute_force_log_posterior():
+    """The Woodbury objective with grouped samplings equals the dense log-density + log prior.
+
+    ``objective_[m]`` of a fit with ``max_iter=m + 1`` is evaluated at the parameters that a fit
+    with ``max_iter=m`` returns, so the two fits give parameters and objective to compare."""
+    from scipy.stats import multivariate_normal
+
+    rng = np.random.default_rng(6)
+    *_, trajs, times = _sampled_demos(rng, n_demos=6)
+    shared = np.linspace(0.0, 2.0, 40)  # three demonstrations share one sampling
+    promp0 = ProMP()
+    for i in range(3):
+        trajs[i] = promp0.trajectory(rng.normal(0, 0.03, 30), np.linspace(0, 1, 40))
+        times[i] = shared
+    for m in (1, 3):
+        params = ProMP(max_iter=m, tol=0.0).fit(trajs, times)
+        recorded = ProMP(max_iter=m + 1, tol=0.0).fit(trajs, times).objective_[m]
+        k = params.n_weights
+        loglik = 0.0
+        for y, t in zip(trajs, times):
+            psi = np.kron(np.eye(3), params.basis(phase_from_time(t)))  # (3T, K), dim-major
+            cov = psi @ params.cov_ @ psi.T + params.noise_var_ * np.eye(psi.shape[0])
+            loglik += multivariate_normal(psi @ params.mean_, cov).logpdf(y.T.reshape(-1))
+        psi0 = params.prior_weight_var * (params.prior_dof + k + 1) * np.eye(k)
+        a0 = 0.5 * params.prior_noise_count
+        b0 = a0 * params.prior_noise_var
+        log_prior = (
+            -0.5 * (params.prior_dof + k + 1) * np.linalg.slogdet(params.cov_)[1]
+            - 0.5 * np.trace(psi0 @ np.linalg.inv(params.cov_))
+            - (a0 + 1) * np.log(params.noise_var_)
+            - b0 / params.noise_var_
+        )
+        assert recorded == pytest.approx(loglik + log_prior, rel=1e-9, abs=1e-6)

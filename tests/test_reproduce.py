@@ -23,7 +23,9 @@ def reproduction(tmp_path_factory):
         deepmp=DeepMPConfig(image_size=32, autoencoder_epochs=2, head_epochs=3, progress=False),
         progress=False,
     )
-    summary = run_reproduction(config, out, source=toy_dataset, log=lambda s: None)
+    summary = run_reproduction(
+        config, out, source=toy_dataset, log=lambda s: None, source_name="toy"
+    )
     return out, summary
 
 
@@ -55,7 +57,21 @@ def test_every_cell_and_plot(reproduction):
         assert f"| {evaluated_on} | {trained_on} | DKMP |" in report
     assert "17.7 ± 11.8 / 12.0 ± 6.3" in report  # the paper's numbers beside ours
     assert "(seeds: ±" in report and "Where we agree" in report
+    assert "Analytic toy data" in report and "MuJoCo" not in report.split("## Table I")[0]
+    csv_rows = (out / "table.csv").read_text().splitlines()
+    assert len(csv_rows) == 1 + len(summary["results"])
+    first = summary["results"][0]
+    assert csv_rows[1].split(",")[4] == f"{first['endpoint_mm']:.4f}"  # the mean over seeds
     assert (out / "data" / "ex-vivo-seed1.h5").is_file()
+
+
+def test_verdict_uses_two_standard_errors():
+    from dkmp.reproduce import _verdict
+
+    assert _verdict(10.0, 5.0, 11.0, 5.0, 36) == "comparable"  # 2 SE = 2.36 mm
+    assert _verdict(10.0, 5.0, 14.0, 5.0, 36) == "DKMP better"
+    assert _verdict(14.0, 5.0, 10.0, 5.0, 36) == "DeepMP better"
+    assert _verdict(44.7, 33.6, 58.4, 23.6, 36).endswith("(borderline)")
 
 
 def test_refuses_existing_output(reproduction):

@@ -72,7 +72,11 @@ def atomic_directory(path: str | os.PathLike, force: bool = False) -> Iterator[P
             old = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".old", dir=path.parent))
             old.rmdir()
             os.replace(path, old)
-            os.replace(tmp_path, path)
+            try:
+                os.replace(tmp_path, path)
+            except OSError:
+                os.replace(old, path)  # put the original back before reporting the failure
+                raise
             if old.is_dir():
                 shutil.rmtree(old)
             else:

@@ -239,7 +239,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     else:
         source = simulated_source(n_workers=args.workers, progress=not args.quiet)
     t0 = time.perf_counter()
-    run_reproduction(config, out, source=source, force=args.force)
+    run_reproduction(config, out, source=source, force=args.force, source_name=args.data_source)
     print((out / "report.md").read_text(), end="")
     print(f"report → {out / 'report.md'} ({time.perf_counter() - t0:.0f} s)")
     return 0
@@ -270,8 +270,15 @@ def _add_training(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
+class _Parser(argparse.ArgumentParser):
+    """An argument parser whose errors are one line (and exit status 2, as argparse's)."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="dkmp",
         description="Domain knowledge-informed movement primitives for gallbladder retraction.",
     )
@@ -391,6 +398,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return int(args.func(args) or 0)
     except DkmpError as exc:
+        print(f"dkmp {args.command}: error: {exc}", file=sys.stderr)
+        return 1
+    except OSError as exc:  # unreadable input, unwritable output: name the file, no traceback
         print(f"dkmp {args.command}: error: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:

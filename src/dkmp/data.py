@@ -266,11 +266,16 @@ def make_splits(
     rng = np.random.default_rng(seed)
     classes = np.asarray(next_classes)
     specs = np.asarray(specimens)
-    # Quotas per class and split: equal shares, the remainder to the first classes.
-    quota = np.zeros((3, len(CLASSES)), dtype=int)
+    # Quotas per class and split: equal shares; the spare places of a split go to the classes
+    # after the ones that took the previous split's, so balanced classes always fit.
+    n_cls = len(CLASSES)
+    quota = np.zeros((3, n_cls), dtype=int)
+    first = 0
     for s, size in enumerate(sizes):
-        base, rem = divmod(int(size), len(CLASSES))
-        quota[s] = base + (np.arange(len(CLASSES)) < rem)
+        base, rem = divmod(int(size), n_cls)
+        quota[s] = base
+        quota[s, (first + np.arange(rem)) % n_cls] += 1
+        first = (first + rem) % n_cls
     out: dict[str, list[int]] = {name: [] for name in SPLITS}
     for c, cls in enumerate(CLASSES):
         idx = np.flatnonzero(classes == cls)

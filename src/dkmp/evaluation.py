@@ -116,6 +116,17 @@ class DirectionRule:
         return (d[:, 1] >= self.min_cranial) & (d[:, 2] >= self.min_ventral) & lateral_ok
 
 
+#: The numbers of :class:`Metrics` besides ``n``, in table order.
+METRIC_COLUMNS: tuple[str, ...] = (
+    "endpoint_mm",
+    "endpoint_std_mm",
+    "trajectory_mm",
+    "trajectory_std_mm",
+    "success_rate",
+    "demo_success_rate",
+)
+
+
 @dataclass(frozen=True)
 class Metrics:
     """Table-I metrics of one method in one setting (millimetres, rate in 0..1)."""
@@ -219,35 +230,12 @@ def csv_table(rows: Sequence[TableRow]) -> str:
     """Table I as CSV with one column per number."""
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow(
-        [
-            "evaluated_on",
-            "trained_on",
-            "method",
-            "n",
-            "endpoint_mm",
-            "endpoint_std_mm",
-            "trajectory_mm",
-            "trajectory_std_mm",
-            "success_rate",
-            "demo_success_rate",
-        ]
-    )
+    w.writerow(["evaluated_on", "trained_on", "method", "n", *METRIC_COLUMNS])
     for r in rows:
         m = r.metrics
         w.writerow(
             [r.evaluated_on, r.trained_on, r.method, m.n]
-            + [
-                f"{v:.4f}"
-                for v in (
-                    m.endpoint_mm,
-                    m.endpoint_std_mm,
-                    m.trajectory_mm,
-                    m.trajectory_std_mm,
-                    m.success_rate,
-                    m.demo_success_rate,
-                )
-            ]
+            + [f"{getattr(m, col):.4f}" for col in METRIC_COLUMNS]
         )
     return buf.getvalue()
 

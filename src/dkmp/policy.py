@@ -55,10 +55,12 @@ class DKMPConfig:
     start_std, end_std : float
         Standard deviation (m) of the start (grasp point) and end (predicted endpoint) used
         for conditioning; small values pin the trajectory to them.
-    endpoint_target : {"grasp_offset", "absolute"}
-        What the network regresses: the endpoint minus the grasp point (default; makes the
-        prediction independent of where the scene lies in the robot frame, since all features
-        are differences of landmarks), or the absolute endpoint as written in the paper.
+    frame : {"grasp", "world"}
+        Where the learned quantities live.  ``"grasp"`` (default): the network regresses the
+        endpoint minus the grasp point and the ProMP is learned on trajectories minus the grasp
+        point, so a prediction moves with the scene (all 21 features are differences of
+        landmarks and cannot tell where the scene lies in the robot frame).  ``"world"``: the
+        absolute endpoint and absolute trajectories, as the paper writes them.
     network : EndpointNetConfig
     training : TrainingConfig
     """
@@ -71,16 +73,13 @@ class DKMPConfig:
     n_steps: int = 100
     start_std: float = 1e-4
     end_std: float = 1e-3
-    endpoint_target: Literal["grasp_offset", "absolute"] = "grasp_offset"
+    frame: Literal["grasp", "world"] = "grasp"
     network: EndpointNetConfig = field(default_factory=EndpointNetConfig)
     training: TrainingConfig = field(default_factory=TrainingConfig)
 
     def __post_init__(self) -> None:
-        if self.endpoint_target not in ("grasp_offset", "absolute"):
-            raise InputError(
-                f"endpoint_target: expected 'grasp_offset' or 'absolute', got "
-                f"{self.endpoint_target!r}"
-            )
+        if self.frame not in ("grasp", "world"):
+            raise InputError(f"frame: expected 'grasp' or 'world', got {self.frame!r}")
         if not isinstance(self.n_steps, int) or self.n_steps < 2:
             raise InputError(f"n_steps: expected an integer >= 2, got {self.n_steps!r}")
         for name in ("start_std", "end_std"):
@@ -98,7 +97,7 @@ class DKMPConfig:
             net = EndpointNetConfig(**d.pop("network"))
             training = TrainingConfig(**d.pop("training"))
             return cls(network=net, training=training, **d)
-        except (TypeError, KeyError) as exc:
+        except (TypeError, KeyError, InputError) as exc:
             raise ModelFileError(f"model config: unexpected content ({exc})") from None
 
 
@@ -116,7 +115,9 @@ class Prediction:
     features : ndarray, shape (N, 7, 3) or (7, 3)
         The Eq. 1 features the network saw.
     weights : WeightDistribution
-        The conditioned weight distribution (for sampling).
+        The conditioned weight distribution, in the model frame (add ``origin``).
+    origin : ndarray, shape (N, 3) or (3,)
+        Origin of the model frame in the world: the grasp point, or zero (``DKMPConfig.frame``).
     """
 
     phases: np.ndarray
@@ -124,6 +125,14 @@ class Prediction:
     endpoint: np.ndarray
     features: np.ndarray
     weights: WeightDistribution
+    origin: np.ndarray
+
+    def sample_trajectories(
+        self, n_samples: int, random_state: int | np.random.Generator | None
+    ) -> np.ndarray:
+        """Trajectories drawn from the conditioned ProMP, shape (n_samples, [N,] T, 3)."""
+        drawn = self.weights.sample_trajectories(self.phases, n_samples, random_state)
+        return drawn + self.origin[..., None, :]
 
     @property
     def cov(self) -> np.ndarray:
@@ -187,11 +196,10 @@ class DKMPPolicy:
 
     # -- training -----------------------------------------------------------------------------
 
-    def _targets(self, demos: Sequence[Demonstration]) -> np.ndarray:
-        end = np.stack([d.positions[-1] for d in demos])
-        if self.config.endpoint_target == "grasp_offset":
-            end = end - np.stack([d.landmarks[GRASP] for d in demos])
-        return end
+    def _origin(self, pts: np.ndarray) -> np.ndarray:
+        """Origin of the model frame for landmarks (..., 5, 3): the grasp point, or zero."""
+        grasp = pts[..., GRASP, :]
+        return grasp if self.config.frame == "grasp" else np.zeros_like(grasp)
 
     def fit(self, train: Sequence[Demonstration], val: Sequence[Demonstration]) -> DKMPPolicy:
         """Learn the ProMP (EM on the training trajectories) and the endpoint network.
@@ -218,11 +226,16 @@ class DKMPPolicy:
             max_iter=cfg.em_max_iter,
             tol=cfg.em_tol,
             prior_weight_var=cfg.prior_weight_var,
-        ).fit([d.positions for d in train], [d.time for d in train])
+        )
+        origins = self._origin(np.stack([d.landmarks for d in train]))
+        self.promp.fit([d.positions - o for d, o in zip(train, origins)], [d.time for d in train])
         x_train = compute_features(np.stack([d.landmarks for d in train])).reshape(len(train), -1)
         x_val = compute_features(np.stack([d.landmarks for d in val])).reshape(len(val), -1)
+        y_train = np.stack([d.positions[-1] for d in train]) - origins
+        val_pts = np.stack([d.landmarks for d in val])
+        y_val = np.stack([d.positions[-1] for d in val]) - self._origin(val_pts)
         net, self.x_scaler, self.y_scaler, self.history = train_endpoint_net(
-            x_train, self._targets(train), x_val, self._targets(val), cfg.network, cfg.training
+            x_train, y_train, x_val, y_val, cfg.network, cfg.training
         )
         self.net = NumpyEndpointNet.from_torch(net)
         self._torch_state = {k: v.detach().numpy().copy() for k, v in net.state_dict().items()}
@@ -265,15 +278,13 @@ class DKMPPolicy:
         self._check_fitted()
         pts = _landmark_array(landmarks)
         feats = compute_features(pts)
-        return self._endpoint_from_features(pts, feats)
+        return self._network_endpoint(feats) + self._origin(pts)
 
-    def _endpoint_from_features(self, pts: np.ndarray, feats: np.ndarray) -> np.ndarray:
+    def _network_endpoint(self, feats: np.ndarray) -> np.ndarray:
+        """``g_θ(f)`` in the model frame: (7, 3) → (3,) or (N, 7, 3) → (N, 3)."""
         x = feats.reshape(*feats.shape[:-2], -1)
         single = x.ndim == 1
-        x2 = x.reshape(1, -1) if single else x
-        out = self.y_scaler.inverse(self.net(self.x_scaler.transform(x2)))
-        if self.config.endpoint_target == "grasp_offset":
-            out = out + pts.reshape(-1, 5, 3)[:, GRASP]
+        out = self.y_scaler.inverse(self.net(self.x_scaler.transform(x.reshape(-1, x.shape[-1]))))
         return out[0] if single else out
 
     def predict(self, landmarks: Landmarks | np.ndarray, n_steps: int | None = None) -> Prediction:
@@ -292,11 +303,12 @@ class DKMPPolicy:
         self._check_fitted()
         pts = _landmark_array(landmarks)
         feats = compute_features(pts)
-        endpoint = self._endpoint_from_features(pts, feats)
         n_steps = self.config.n_steps if n_steps is None else int(n_steps)
         if n_steps < 2:
             raise InputError(f"n_steps: expected an integer >= 2, got {n_steps}")
-        values = np.stack([pts[..., GRASP, :], endpoint], axis=-2)  # (..., 2, 3)
+        origin = self._origin(pts)
+        end = self._network_endpoint(feats)  # model frame
+        values = np.stack([pts[..., GRASP, :] - origin, end], axis=-2)  # (..., 2, 3)
         dist = self._conditioner(values)
         if n_steps == self.config.n_steps:
             z = self._default_phases
@@ -307,10 +319,11 @@ class DKMPPolicy:
             mean = dist.mean_trajectory(z)
         return Prediction(
             phases=z,
-            mean=mean,
-            endpoint=endpoint,
+            mean=mean + origin[..., None, :],
+            endpoint=end + origin,
             features=feats,
             weights=dist,
+            origin=origin,
         )
 
     def predict_trajectories(

@@ -246,7 +246,7 @@ class ProMP:
         Stop when the objective improves by less than ``tol`` nats per scalar observation in
         one iteration (scale-free, like scikit-learn's per-sample criterion for mixtures).  EM
         has a long, flat tail here: on 250 demonstrations of 100 steps the default stops after
-        some 20 iterations with the mean movement within 1 mm and the spread within 1 % of the
+        some 20 to 30 iterations with the mean movement within 1 mm and the spread within 1 % of the
         fully converged solution (see ``benchmarks/bench_core.py``).
     prior_weight_var : float
         Scale of the inverse-Wishart prior on ``Σ_w``: with no data the prior's mode is

@@ -24,6 +24,7 @@ from dkmp._io import atomic_directory
 from dkmp.data import Demonstration, DemonstrationSet, write_dataset
 from dkmp.errors import InputError
 from dkmp.evaluation import (
+    METRIC_COLUMNS,
     Metrics,
     TableRow,
     csv_table,
@@ -61,6 +62,8 @@ PAPER_INFERENCE_MS = {"phantom": 3.4, "ex-vivo": 5.3}
 PAPER_SIZES = {"phantom": 252, "ex-vivo": 270}
 #: Test-set sizes of the paper (Sec. IV.A), used for the standard errors of its Table I.
 PAPER_TEST_SIZES = {"phantom": 27, "ex-vivo": 36}
+#: A difference within this fraction of two standard errors is flagged as borderline.
+BORDERLINE = 0.1
 #: Ratio of cross-domain to in-domain endpoint error above which we call the paper's
 #: degradation under domain shift reproduced (the paper's own ratio is 3.7).
 DEGRADATION_SEEN = 1.5
@@ -245,8 +248,19 @@ def _run_seed(
 
 
 def _mean_std(values: list[float]) -> tuple[float, float]:
+    """Mean and sample standard deviation (ddof 1; 0 for a single seed)."""
     arr = np.asarray(values, dtype=float)
-    return float(arr.mean()), float(arr.std()) if arr.size > 1 else 0.0
+    return float(arr.mean()), float(arr.std(ddof=1)) if arr.size > 1 else 0.0
+
+
+#: What the report says of the data, by the name of their source.
+SOURCE_DESCRIPTIONS = {
+    "sim": "Simulated data (MuJoCo scene, scripted expert, `dkmp.sim`) stands in for the "
+    "paper's phantom and ex vivo livers; see the README for what that simplifies.",
+    "toy": "**Analytic toy data** (`dkmp.synthetic`: no physics, a linear-spring force, a flat "
+    "drawing for the image), not the simulator: these numbers say that the code works, not how "
+    "the methods do on tissue.",
+}
 
 
 def run_reproduction(
@@ -255,16 +269,22 @@ def run_reproduction(
     source: DatasetSource | None = None,
     force: bool = False,
     log: Callable[[str], None] = print,
+    source_name: str | None = None,
 ) -> dict[str, Any]:
     """Run the reproduction and write ``report.md``, ``metrics.json``, ``table.csv`` and one
     ``fig4-<evaluated>-from-<trained>.png`` per setting into ``out`` (atomically).
+
+    ``source`` defaults to the simulator; ``source_name`` (``"sim"``, ``"toy"`` or any text)
+    says in the report where the data came from.
 
     Returns
     -------
     dict
         The content of ``metrics.json``.
     """
-    source = source or simulated_source(progress=config.progress)
+    if source is None:
+        source, source_name = simulated_source(progress=config.progress), "sim"
+    source_name = source_name or "custom"
     start = time.perf_counter()
     with atomic_directory(out, force=force) as tmp:
         data_dir = tmp / "data"
@@ -273,6 +293,7 @@ def run_reproduction(
             _run_seed(config, config.seed + k, source, data_dir, log) for k in range(config.seeds)
         ]
         summary = _summarize(config, runs, time.perf_counter() - start)
+        summary["data_source"] = source_name
         first = runs[0]
         for (evaluated_on, trained_on), (test, pred) in first.predictions.items():
             plot_top_view(
@@ -283,8 +304,14 @@ def run_reproduction(
                 f"(seed {config.seed}, n={len(test)})",
             )
         rows = [
-            TableRow(e, t, m, first.metrics[(e, t, m)]) for e, t in SETTINGS for m in config.methods
-        ]
+            TableRow(
+                e["evaluated_on"],
+                e["trained_on"],
+                e["method"],
+                Metrics(e["n_test"], *(e[c] for c in METRIC_COLUMNS)),
+            )
+            for e in summary["results"]
+        ]  # means over the seeds, like report.md
         (tmp / "table.csv").write_text(csv_table(rows))
         (tmp / "metrics.json").write_text(json.dumps(summary, indent=2) + "\n")
         (tmp / "report.md").write_text(render_report(summary))
@@ -292,14 +319,7 @@ def run_reproduction(
 
 
 def _summarize(config: ReproduceConfig, runs: list[_Run], seconds: float) -> dict[str, Any]:
-    fields = (
-        "endpoint_mm",
-        "endpoint_std_mm",
-        "trajectory_mm",
-        "trajectory_std_mm",
-        "success_rate",
-        "demo_success_rate",
-    )
+    fields = METRIC_COLUMNS
     results = []
     for evaluated_on, trained_on in SETTINGS:
         for name in config.methods:
@@ -374,9 +394,18 @@ def _verdict(mean_a: float, std_a: float, mean_b: float, std_b: float, n: int) -
     """'comparable' unless the mean errors of DKMP (a) and DeepMP (b) differ by more than
     two standard errors of their difference (n test cases each)."""
     se = np.sqrt((std_a**2 + std_b**2) / max(n, 1))
-    if abs(mean_a - mean_b) <= 2 * se:
-        return "comparable"
-    return "DKMP better" if mean_a < mean_b else "DeepMP better"
+    ratio = abs(mean_a - mean_b) / max(2 * se, 1e-12)
+    if ratio <= 1:
+        verdict = "comparable"
+    else:
+        verdict = "DKMP better" if mean_a < mean_b else "DeepMP better"
+    return verdict + (" (borderline)" if abs(ratio - 1) < BORDERLINE else "")
+
+
+def _agreement(ours: str, paper: str) -> str:
+    if "borderline" in ours or "borderline" in paper:
+        return "too close to call"
+    return "agrees" if ours == paper else "disagrees"
 
 
 def _comparisons(summary: dict[str, Any]) -> list[str]:
@@ -410,7 +439,7 @@ def _comparisons(summary: dict[str, Any]) -> list[str]:
             out.append(
                 f"{label}, DKMP against DeepMP: {ours} here ({d['endpoint_mm']:.1f} vs "
                 f"{m['endpoint_mm']:.1f} mm), {paper} in the paper ({pd} vs {pm} mm) — "
-                f"{'agrees' if ours == paper else 'disagrees'}."
+                f"{_agreement(ours, paper)}."
             )
     d_in = _find(summary, "ex-vivo", "ex-vivo", "DKMP")
     d_x = _find(summary, "ex-vivo", "phantom", "DKMP")
@@ -454,8 +483,10 @@ def render_report(summary: dict[str, Any]) -> str:
         + f"; trajectories compared at {summary['n_steps']} phases; {summary['machine']}; "
         f"total {summary['total_seconds']:.0f} s.",
         "",
-        "Simulated data (MuJoCo scene, scripted expert) stands in for the paper's phantom and ex "
-        "vivo livers; see the README for what that simplifies.",
+        SOURCE_DESCRIPTIONS.get(summary.get("data_source"), "Data from a custom source."),
+        "",
+        "Table, success rates and times are means over the seeds (± their standard deviation "
+        "where there are several); the Fig.-4 plots show the first seed.",
         "",
         f"CPU time forces a smaller DeepMP: it sees {deep['image_size']} × {deep['image_size']} "
         "pixels of the image's region of interest (the part that holds the gallbladder and both "
