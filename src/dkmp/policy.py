@@ -317,9 +317,10 @@ class DKMPPolicy:
         else:
             z = np.linspace(0.0, 1.0, n_steps)
             mean = dist.mean_trajectory(z)
+        mean += origin[..., None, :]  # in place: a fresh array either way
         return Prediction(
             phases=z,
-            mean=mean + origin[..., None, :],
+            mean=mean,
             endpoint=end + origin,
             features=feats,
             weights=dist,
