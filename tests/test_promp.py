@@ -206,3 +206,22 @@ def test_em_objective_equals_brute_force_log_posterior():
             - b0 / params.noise_var_
         )
         assert recorded == pytest.approx(loglik + log_prior, rel=1e-9, abs=1e-6)
+
+
+def test_save_load_promp_without_pickle(tmp_path):
+    from dkmp.errors import ModelFileError
+    from dkmp.persist import load_promp, save_promp
+
+    rng = np.random.default_rng(7)
+    *_, trajs, times = _sampled_demos(rng, n_demos=20)
+    promp = ProMP(n_basis=7).fit(trajs, times)
+    save_promp(promp, tmp_path / "p")
+    again = load_promp(tmp_path / "p")
+    z = np.linspace(0, 1, 11)
+    np.testing.assert_array_equal(
+        again.distribution.mean_trajectory(z), promp.distribution.mean_trajectory(z)
+    )
+    assert again.noise_var_ == promp.noise_var_ and again.n_basis == 7
+    (tmp_path / "p" / "weights.safetensors").write_bytes(b"\0" * 10)
+    with pytest.raises(ModelFileError, match="truncated"):
+        load_promp(tmp_path / "p")

@@ -153,3 +153,34 @@ def require_arrays(
                 f"{where}: weight '{name}' has shape {tuple(arrays[name].shape)}, expected "
                 f"{tuple(shape)}"
             )
+
+
+PROMP_KIND = "dkmp-promp"
+PROMP_VERSION = 1
+
+
+def save_promp(promp: Any, directory: str | os.PathLike, force: bool = False) -> None:
+    """Save a fitted :class:`dkmp.promp.ProMP` on its own (parameters as JSON, arrays as
+    safetensors)."""
+    save_model_dir(
+        directory,
+        PROMP_KIND,
+        PROMP_VERSION,
+        {"params": promp.get_params()},
+        promp.get_state(),
+        force=force,
+    )
+
+
+def load_promp(directory: str | os.PathLike) -> Any:
+    """Load a ProMP written by :func:`save_promp`; :class:`ModelFileError` if invalid."""
+    from dkmp.errors import InputError
+    from dkmp.promp import ProMP
+
+    desc, arrays = load_model_dir(directory, PROMP_KIND, PROMP_VERSION)
+    if not isinstance(desc.get("params"), dict):
+        raise ModelFileError(f"{directory}: model.json lacks the ProMP's 'params'")
+    try:
+        return ProMP.from_state(desc["params"], arrays)
+    except (TypeError, KeyError, InputError) as exc:
+        raise ModelFileError(f"{directory}: not a valid ProMP ({exc})") from None
