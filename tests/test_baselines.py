@@ -24,12 +24,12 @@ from dkmp.baselines import (
     ProMPMeanBaseline,
     RidgeBaseline,
     RidgeConfig,
-    demonstrated_trajectories,
 )
 from dkmp.baselines._files import MODEL_JSON, WEIGHTS_FILE
 from dkmp.baselines.deepmp import ConvAutoencoder, DeepMPHead, preprocess_images
 from dkmp.data import CLASSES, Demonstration
 from dkmp.errors import InputError, ModelFileError, OutputExistsError
+from dkmp.evaluation import demonstrated_trajectories
 from dkmp.promp import resample
 
 torch.set_num_threads(1)

@@ -13,7 +13,8 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from dkmp.errors import DkmpError, InputError, OutputExistsError
+from dkmp._io import check_writable
+from dkmp.errors import DkmpError, InputError
 
 
 def _positive_int(text: str) -> int:
@@ -24,11 +25,6 @@ def _positive_int(text: str) -> int:
     if value < 1:
         raise argparse.ArgumentTypeError(f"expected a number >= 1, got {value}")
     return value
-
-
-def _check_new(path: Path, force: bool) -> None:
-    if path.exists() and not force:
-        raise OutputExistsError(f"{path} already exists; pass --force to overwrite it")
 
 
 def _training_config(args: argparse.Namespace):
@@ -56,7 +52,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     from dkmp.policy import DKMPPolicy
 
     out = Path(args.out)
-    _check_new(out, args.force)
+    check_writable(out, args.force)
     _set_threads(args.threads)
     ds = read_dataset(args.data, images=False, point_clouds=False)
     train, val = ds.subset("train"), ds.subset("val")
@@ -88,7 +84,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     )
     figure = Path(args.figure) if args.figure else out_json.with_suffix(".png")
     for path in (out_json, figure):
-        _check_new(path, args.force)
+        check_writable(path, args.force)
     policy = DKMPPolicy.load(args.model)
     ds = read_dataset(args.data, images=False, point_clouds=False)
     demos = ds.subset(args.split)
@@ -142,7 +138,7 @@ def cmd_predict(args: argparse.Namespace) -> int:
     pred = policy.predict(lm, args.n_steps)
     result = {"landmarks": lm.to_dict(), **pred.to_dict()}
     if args.out:
-        _check_new(Path(args.out), args.force)
+        check_writable(Path(args.out), args.force)
         write_json(args.out, result, force=args.force)
         print(f"trajectory ({len(pred.phases)} points) → {args.out}")
     else:
@@ -169,7 +165,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from dkmp.synthetic import toy_dataset
 
     out = Path(args.out)
-    _check_new(out, args.force)
+    check_writable(out, args.force)
     _set_threads(args.threads)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
@@ -215,7 +211,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     from dkmp.reproduce import PAPER_SIZES, ReproduceConfig, run_reproduction, simulated_source
 
     out = Path(args.out)
-    _check_new(out, args.force)
+    check_writable(out, args.force)
     _set_threads(args.threads)
     sizes = dict(PAPER_SIZES)
     if args.phantom_demos:

@@ -13,7 +13,6 @@ Every method has the same interface, used by the evaluation::
   references on the 21 features of Eq. 1 that show how much a network adds.
 """
 
-from dkmp.baselines._common import demonstrated as demonstrated_trajectories
 from dkmp.baselines.deepmp import DeepMP, DeepMPConfig
 from dkmp.baselines.reference import (
     NearestNeighbourBaseline,
@@ -37,5 +36,4 @@ __all__ = [
     "ProMPMeanConfig",
     "RidgeBaseline",
     "RidgeConfig",
-    "demonstrated_trajectories",
 ]

@@ -9,7 +9,7 @@ import numpy as np
 from dkmp.data import Demonstration, stack_landmarks
 from dkmp.errors import InputError
 from dkmp.landmarks import LANDMARK_NAMES, compute_features, validate_landmarks
-from dkmp.promp import phase_from_time, resample
+from dkmp.promp import phase_from_time
 
 #: Index of the grasping point ``p_grasp`` in a (5, 3) landmark array.
 GRASP = LANDMARK_NAMES.index("grasp")
@@ -43,11 +43,6 @@ def check_n_steps(n_steps: object) -> int:
 def phases(n_steps: int) -> np.ndarray:
     """The evaluation phases ``linspace(0, 1, n_steps)``, shape (n_steps,)."""
     return np.linspace(0.0, 1.0, n_steps)
-
-
-def demonstrated(demos: Sequence[Demonstration], n_steps: int) -> np.ndarray:
-    """Demonstrated trajectories resampled at ``n_steps`` phases, shape (N, n_steps, 3)."""
-    return np.stack([resample(d.time, d.positions, n_steps) for d in demos])
 
 
 def flat_features(demos: Sequence[Demonstration], what: str) -> np.ndarray:

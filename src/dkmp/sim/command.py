@@ -10,7 +10,8 @@ import argparse
 import time
 from pathlib import Path
 
-from dkmp.errors import InputError, OutputExistsError
+from dkmp._io import check_writable
+from dkmp.errors import InputError
 
 #: Demonstrations drawn in the preview (first ones of each class).
 PREVIEW_PER_CLASS = 1
@@ -40,8 +41,7 @@ def run_simulate(args: argparse.Namespace) -> int:
     from dkmp.data import CLASSES, write_dataset
     from dkmp.sim.generate import generate_dataset
 
-    if args.out.exists() and not args.force:
-        raise OutputExistsError(f"{args.out} already exists; pass --force to overwrite it")
+    check_writable(args.out, args.force)
     if args.demos < 3 or args.demos % 3:
         raise InputError(f"--demos: expected a multiple of 3 (uniform classes), got {args.demos}")
     start = time.perf_counter()
