@@ -25,11 +25,12 @@ from dkmp.baselines import (
     RidgeBaseline,
     RidgeConfig,
 )
-from dkmp.baselines._files import MODEL_JSON, WEIGHTS_FILE
 from dkmp.baselines.deepmp import ConvAutoencoder, DeepMPHead, preprocess_images
 from dkmp.data import CLASSES, Demonstration
 from dkmp.errors import InputError, ModelFileError, OutputExistsError
 from dkmp.evaluation import demonstrated_trajectories
+from dkmp.persist import DESCRIPTION_FILE as MODEL_JSON
+from dkmp.persist import WEIGHTS_FILE
 from dkmp.promp import resample
 
 torch.set_num_threads(1)

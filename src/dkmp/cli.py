@@ -138,7 +138,6 @@ def cmd_predict(args: argparse.Namespace) -> int:
     pred = policy.predict(lm, args.n_steps)
     result = {"landmarks": lm.to_dict(), **pred.to_dict()}
     if args.out:
-        check_writable(Path(args.out), args.force)
         write_json(args.out, result, force=args.force)
         print(f"trajectory ({len(pred.phases)} points) → {args.out}")
     else:
@@ -206,8 +205,6 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
     """Table I, direction success and Fig. 4 for DKMP, DeepMP and the references."""
-    from dataclasses import replace
-
     from dkmp.reproduce import PAPER_SIZES, ReproduceConfig, run_reproduction, simulated_source
 
     out = Path(args.out)
@@ -218,20 +215,16 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         sizes["phantom"] = args.phantom_demos
     if args.ex_vivo_demos:
         sizes["ex-vivo"] = args.ex_vivo_demos
-    dkmp_config = _training_config(args)
     config = ReproduceConfig(
         n_demos=sizes,
         seeds=args.seeds,
         seed=args.seed,
         progress=not args.quiet,
         methods=tuple(args.methods) if args.methods else ReproduceConfig().methods,
-        dkmp=replace(dkmp_config, training=replace(dkmp_config.training, seed=args.seed)),
+        dkmp=_training_config(args),
     )
     if args.data_source == "toy":
-        from dkmp.synthetic import toy_dataset
-
-        def source(scenario: str, n: int, seed: int):
-            return toy_dataset(scenario, n, seed)
+        from dkmp.synthetic import toy_dataset as source
     else:
         source = simulated_source(n_workers=args.workers, progress=not args.quiet)
     t0 = time.perf_counter()

@@ -155,6 +155,13 @@ def require_arrays(
             )
 
 
+def require_keys(description: dict[str, Any], keys: tuple[str, ...], where: str) -> None:
+    """Raise :class:`ModelFileError` if the JSON description lacks one of ``keys``."""
+    missing = [k for k in keys if k not in description]
+    if missing:
+        raise ModelFileError(f"{where}: '{DESCRIPTION_FILE}' lacks the entries {missing}")
+
+
 PROMP_KIND = "dkmp-promp"
 PROMP_VERSION = 1
 

@@ -227,12 +227,13 @@ class DKMPPolicy:
             tol=cfg.em_tol,
             prior_weight_var=cfg.prior_weight_var,
         )
-        origins = self._origin(np.stack([d.landmarks for d in train]))
-        self.promp.fit([d.positions - o for d, o in zip(train, origins)], [d.time for d in train])
-        x_train = compute_features(np.stack([d.landmarks for d in train])).reshape(len(train), -1)
-        x_val = compute_features(np.stack([d.landmarks for d in val])).reshape(len(val), -1)
-        y_train = np.stack([d.positions[-1] for d in train]) - origins
+        train_pts = np.stack([d.landmarks for d in train])
         val_pts = np.stack([d.landmarks for d in val])
+        origins = self._origin(train_pts)
+        self.promp.fit([d.positions - o for d, o in zip(train, origins)], [d.time for d in train])
+        x_train = compute_features(train_pts).reshape(len(train), -1)
+        x_val = compute_features(val_pts).reshape(len(val), -1)
+        y_train = np.stack([d.positions[-1] for d in train]) - origins
         y_val = np.stack([d.positions[-1] for d in val]) - self._origin(val_pts)
         net, self.x_scaler, self.y_scaler, self.history = train_endpoint_net(
             x_train, y_train, x_val, y_val, cfg.network, cfg.training

@@ -36,9 +36,9 @@ from torch import nn
 from tqdm.auto import tqdm
 
 from dkmp.baselines._common import check_demos, check_n_steps, check_times, phases
-from dkmp.baselines._files import read_model, require_arrays, require_keys, write_model
 from dkmp.data import Demonstration
 from dkmp.errors import InputError, ModelFileError
+from dkmp.persist import load_model_dir, require_arrays, require_keys, save_model_dir
 from dkmp.promp import ProMP
 
 #: Channels of the three encoder stages (Pahič et al.); the last is the latent depth.
@@ -634,7 +634,7 @@ class DeepMP:
             "history": self.history_,
             "torch_version": torch.__version__,
         }
-        write_model(directory, FORMAT_NAME, FORMAT_VERSION, description, arrays, force)
+        save_model_dir(directory, FORMAT_NAME, FORMAT_VERSION, description, arrays, force=force)
 
     @classmethod
     def load(cls, directory: str | os.PathLike) -> DeepMP:
@@ -646,7 +646,7 @@ class DeepMP:
             Missing, truncated or foreign directory, or weights that do not fit the stored
             configuration.
         """
-        meta, arrays = read_model(directory, FORMAT_NAME, FORMAT_VERSION)
+        meta, arrays = load_model_dir(directory, FORMAT_NAME, FORMAT_VERSION)
         what = f"{FORMAT_NAME} model directory {directory}"
         require_keys(meta, ("config", "promp", "history"), what)
         known = {f.name for f in fields(DeepMPConfig)}
@@ -662,7 +662,7 @@ class DeepMP:
         expected = {f"autoencoder.{k}": tuple(v.shape) for k, v in autoencoder.state_dict().items()}
         expected.update({f"head.{k}": tuple(v.shape) for k, v in head.state_dict().items()})
         expected.update(weight_mean=(promp.n_weights,), weight_scale=(promp.n_weights,))
-        require_arrays(arrays, expected, what)
+        require_arrays(arrays, expected, what, exact=True)
         for prefix, module in (("autoencoder.", autoencoder), ("head.", head)):
             module.load_state_dict(
                 {

@@ -32,10 +32,10 @@ from dkmp.baselines._common import (
     phases,
     trajectory_lists,
 )
-from dkmp.baselines._files import read_model, require_arrays, require_keys, write_model
 from dkmp.data import Demonstration
 from dkmp.endpoint import Standardizer
 from dkmp.errors import InputError, ModelFileError
+from dkmp.persist import load_model_dir, require_arrays, require_keys, save_model_dir
 from dkmp.promp import ProMP, phase_from_time
 
 #: Number of numbers in the flattened feature matrix of Eq. 1 (7 vectors of 3).
@@ -164,7 +164,7 @@ class NearestNeighbourBaseline:
         return out - out[:, :1] + grasp_points(demos)[:, None, :]
 
     def save(self, directory: str | os.PathLike, force: bool = False) -> None:
-        """Save as ``model.json`` + ``weights.safetensors`` (see :mod:`dkmp.baselines._files`)."""
+        """Save as ``model.json`` + ``weights.safetensors`` (see :mod:`dkmp.persist`)."""
         if not hasattr(self, "train_features_"):
             raise _not_fitted(self.name)
         lengths = np.array([z.size for z in self._phases], dtype=np.int64)
@@ -176,7 +176,9 @@ class NearestNeighbourBaseline:
             "positions": np.concatenate(self._positions),
             "lengths": lengths,
         }
-        write_model(directory, self._format, _FORMAT_VERSION, {"name": self.name}, arrays, force)
+        save_model_dir(
+            directory, self._format, _FORMAT_VERSION, {"name": self.name}, arrays, force=force
+        )
 
     @classmethod
     def load(cls, directory: str | os.PathLike) -> NearestNeighbourBaseline:
@@ -187,7 +189,7 @@ class NearestNeighbourBaseline:
         ModelFileError
             Missing, truncated or foreign directory.
         """
-        meta, arrays = read_model(directory, cls._format, _FORMAT_VERSION)
+        meta, arrays = load_model_dir(directory, cls._format, _FORMAT_VERSION)
         what = f"{cls._format} model directory {directory}"
         lengths = arrays.get("lengths", np.zeros(0, dtype=np.int64))
         n, total = lengths.size, int(lengths.sum())
@@ -202,6 +204,7 @@ class NearestNeighbourBaseline:
                 "lengths": (n,),
             },
             what,
+            exact=True,
         )
         if n == 0 or (lengths < 2).any():
             raise ModelFileError(f"{what}: stored trajectories are empty or shorter than 2")
@@ -375,12 +378,12 @@ class RidgeBaseline:
             "intercept": self.intercept_,
             **_promp_arrays(self.promp_),
         }
-        write_model(directory, self._format, _FORMAT_VERSION, description, arrays, force)
+        save_model_dir(directory, self._format, _FORMAT_VERSION, description, arrays, force=force)
 
     @classmethod
     def load(cls, directory: str | os.PathLike) -> RidgeBaseline:
         """Load a model saved by :meth:`save`; raises :class:`ModelFileError` if unusable."""
-        meta, arrays = read_model(directory, cls._format, _FORMAT_VERSION)
+        meta, arrays = load_model_dir(directory, cls._format, _FORMAT_VERSION)
         what = f"{cls._format} model directory {directory}"
         require_keys(meta, ("config", "alpha", "val_errors", "promp"), what)
         require_arrays(
@@ -393,6 +396,7 @@ class RidgeBaseline:
                 **_promp_shapes(meta, arrays, what),
             },
             what,
+            exact=True,
         )
         try:
             config = RidgeConfig(**{**meta["config"], "alphas": tuple(meta["config"]["alphas"])})
@@ -479,15 +483,15 @@ class ProMPMeanBaseline:
             "promp": self.promp_.get_params(),
         }
         arrays = _promp_arrays(self.promp_)
-        write_model(directory, self._format, _FORMAT_VERSION, description, arrays, force)
+        save_model_dir(directory, self._format, _FORMAT_VERSION, description, arrays, force=force)
 
     @classmethod
     def load(cls, directory: str | os.PathLike) -> ProMPMeanBaseline:
         """Load a model saved by :meth:`save`; raises :class:`ModelFileError` if unusable."""
-        meta, arrays = read_model(directory, cls._format, _FORMAT_VERSION)
+        meta, arrays = load_model_dir(directory, cls._format, _FORMAT_VERSION)
         what = f"{cls._format} model directory {directory}"
         require_keys(meta, ("config", "promp"), what)
-        require_arrays(arrays, _promp_shapes(meta, arrays, what), what)
+        require_arrays(arrays, _promp_shapes(meta, arrays, what), what, exact=True)
         try:
             config = ProMPMeanConfig(**meta["config"])
         except (InputError, TypeError) as exc:
