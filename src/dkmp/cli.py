@@ -476,13 +476,19 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     config = ReproduceConfig(
         n_demos=sizes,
         seeds=args.seeds,
+        deepmp_seeds=args.deepmp_seeds,
+        workers=args.workers,
         seed=args.seed,
         progress=not args.quiet,
         methods=tuple(args.methods) if args.methods else ReproduceConfig().methods,
         dkmp=_training_config(args),
     )
     if args.data_source == "toy":
-        from dkmp.synthetic import toy_dataset as source
+        from functools import partial
+
+        from dkmp.synthetic import toy_dataset
+
+        source = partial(toy_dataset, salted=True)  # no cross-scenario twins
     else:
         source = simulated_source(n_workers=args.workers, progress=not args.quiet)
     t0 = time.perf_counter()
@@ -670,17 +676,25 @@ def build_parser() -> _Parser:
     p = sub.add_parser(
         "reproduce",
         help="the paper's evaluation: Table I, success rates, Fig. 4",
-        description="Simulate both datasets at paper size, train DKMP, DeepMP and "
-        "the reference baselines on phantom and ex vivo, evaluate phantom→phantom, "
-        "phantom→ex vivo and ex vivo→ex vivo, and write report.md, metrics.json "
-        "and the figures.",
+        description="Simulate both datasets at paper size once; then, for each of --seeds "
+        "repetitions, split them anew, train DKMP, DeepMP (in --deepmp-seeds of them), the "
+        "reference baselines and the oracle on phantom and ex vivo, evaluate phantom→phantom, "
+        "phantom→ex vivo and ex vivo→ex vivo; write report.md (means with 95 % confidence "
+        "intervals), metrics.json (every repetition) and the figures.",
     )
     p.add_argument("--out", type=path_type, default=Path("runs/reproduce"), help="output directory")
     p.add_argument(
         "--seeds",
         type=bounded_int(1, SEEDS_MAX),
-        default=1,
-        help=f"repetitions, 1..{SEEDS_MAX}; figures become mean ± std over them",
+        default=5,
+        help=f"repetitions of split, training and evaluation on the data (simulated once), "
+        f"1..{SEEDS_MAX} (default 5); figures become means with 95 %% confidence intervals",
+    )
+    p.add_argument(
+        "--deepmp-seeds",
+        type=bounded_int(1, SEEDS_MAX),
+        default=2,
+        help="how many of the repetitions also train DeepMP, the slowest method (default 2)",
     )
     for scenario, default in (("phantom", 252), ("ex-vivo", 270)):
         p.add_argument(
@@ -694,7 +708,9 @@ def build_parser() -> _Parser:
         "--methods",
         nargs="+",
         default=None,
-        choices=["DKMP", "DeepMP", "nearest-neighbour", "ridge", "ProMP mean"],
+        choices=["DKMP", "DeepMP", "nearest-neighbour", "ridge", "ProMP mean", "oracle"],
+        help="methods to compare (default all; oracle: the regression on the simulator's "
+        "hidden scene parameters)",
     )
     p.add_argument(
         "--data-source",
@@ -707,7 +723,8 @@ def build_parser() -> _Parser:
         "--workers",
         type=bounded_int(1, cores),
         default=min(2, cores),
-        help=f"simulation processes, 1..{cores} (default {min(2, cores)})",
+        help=f"simulation and training processes, 1..{cores} (default {min(2, cores)}; the "
+        "results do not depend on it)",
     )
     _add_common(p)
     _add_training(p)

@@ -1,20 +1,32 @@
 """`dkmp reproduce`: the paper's evaluation (Table I, direction success, Fig. 4) in one run.
 
-For every seed: build the phantom and ex vivo datasets (by default with the simulator), split
-them as the paper does, train DKMP, DeepMP and the reference baselines on each scenario, and
-evaluate phantom → phantom, phantom → ex vivo and ex vivo → ex vivo on the test splits.  The
-report puts the paper's own numbers beside ours and says where they agree.
+The phantom and ex vivo datasets are built **once** (by default with the simulator; the data
+seed is ``ReproduceConfig.seed``).  Then, for each of ``seeds`` repetitions, both datasets are
+split anew as the paper splits them, DKMP, DeepMP, the reference baselines and the oracle are
+trained on each scenario, and phantom → phantom, phantom → ex vivo and ex vivo → ex vivo are
+evaluated on that repetition's test splits.  Repetition ``k`` (named by the seed ``seed + k``)
+draws its split seed and its training seed from ``numpy.random.SeedSequence([seed + k,
+salt(scenario)])``, so the two scenarios never share a stream.
+
+The report gives, for every number, the mean over the repetitions and its 95 % confidence
+interval (Student's t over the repetitions), the paper's own numbers beside ours, where they
+agree, the region coverage of DKMP's calibrated endpoint region and one attribution example.
+Every method that sees landmarks sees the clicked ones (``Demonstration.landmarks``), as in the
+paper; the row "DKMP (exact landmarks)" feeds the same DKMP models the simulator's exact
+landmarks, so the cost of the click noise shows.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import os
 import platform
 import statistics
 import time
+import zlib
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -30,9 +42,19 @@ from dkmp.evaluation import (
     csv_table,
     evaluate_trajectories,
     plot_top_view,
+    t_interval,
 )
-from dkmp.methods import METHODS, Method, default_deepmp_config, make_method
+from dkmp.methods import (
+    EVALUATED,
+    ORACLE,
+    Method,
+    deepmp_crop,
+    default_deepmp_config,
+    make_method,
+)
 from dkmp.policy import DKMPConfig
+
+METHODS = EVALUATED  # what reproduce compares by default (every method and the oracle)
 
 #: (evaluated on, trained on), in the order of Table I.
 SETTINGS: tuple[tuple[str, str], ...] = (
@@ -68,20 +90,33 @@ BORDERLINE = 0.1
 #: degradation under domain shift reproduced (the paper's own ratio is 3.7).
 DEGRADATION_SEEN = 1.5
 
+#: The row of the DKMP models evaluated on the exact (not clicked) landmarks.
+EXACT_ROW = "DKMP (exact landmarks)"
+#: Repetitions of split and training by default, and how many of them train DeepMP (far the
+#: slowest method; the whole default run has to fit in 10 minutes on two cores).
+DEFAULT_SEEDS = 5
+DEFAULT_DEEPMP_SEEDS = 2
+#: Level of the confidence intervals over repetitions.
+CONFIDENCE = 0.95
+#: Largest matched-index endpoint correlation between the two scenarios' datasets that we call
+#: "independent" (issue #9: no cross-scenario twins).
+MAX_CROSS_CORRELATION = 0.1
+
 #: Reasons our numbers can differ from the paper's whatever they turn out to be; the computed
 #: comparisons above this paragraph in the report say which way they went.
 WHY_WE_DIFFER = """Why the numbers can differ: (1) our demonstrations come from a scripted expert
 in a simulated scene, whose variation (speed, path, endpoint) is drawn from stated ranges rather
 than from people, so in-domain errors mostly measure how well each method recovers the expert's
-rule; (2) phantom and ex vivo differ here only in the material presets, specimen geometry and force
-limit we chose, so the size of the domain shift is a property of those presets, not of real
-tissue; (3) the direction rating is a fixed rule on the displacement, not a surgeon looking at
-plots; (4) DeepMP sees a rendered image without lighting changes or occlusion, rendered in the
-same colours for both scenarios (the paper's silicone phantom and porcine livers look very
-different), and runs at a reduced image size on the CPU (see the note above the table)."""
+rule (the oracle row says how much of the error is the expert's own variation); (2) phantom and
+ex vivo differ here only in the material presets, specimen geometry and force limit we chose, so
+the size of the domain shift is a property of those presets, not of real tissue; (3) the
+direction rating is a fixed rule on the displacement, not a surgeon looking at plots; (4) DeepMP
+sees a rendered image without occlusion, and runs at a reduced image size on the CPU (see the
+note above the table); (5) the paper reports one split and one training run, we report the mean
+of several and its confidence interval."""
 
 DatasetSource = Callable[[str, int, int], DemonstrationSet]
-"""``source(scenario, n_demos, seed)`` → a dataset with its split stored."""
+"""``source(scenario, n_demos, seed)`` → a dataset (its stored split is not used)."""
 
 
 @dataclass(frozen=True)
@@ -93,37 +128,138 @@ class ReproduceConfig:
     n_demos : dict
         Demonstrations per scenario (paper: 252 phantom, 270 ex vivo).
     seeds : int
-        Independent repetitions (data, split and training seeds ``seed, seed+1, ...``); with
-        more than one, every figure is the mean ± standard deviation over them.
+        Repetitions of split, training and evaluation on the same data (named by the seeds
+        ``seed, seed+1, ...``; see the module docstring for the seeds drawn from them).
+    deepmp_seeds : int
+        DeepMP is trained in the first ``min(deepmp_seeds, seeds)`` repetitions only (time).
     seed : int
-        First seed.
+        Data seed, and the first repetition's seed.
     methods : tuple of str
+        Some of :data:`METHODS` (:data:`dkmp.methods.EVALUATED`).
     n_steps : int
         Trajectory points compared in Eq. 4.
     dkmp : DKMPConfig
     deepmp : object or None
         A ``dkmp.baselines.DeepMPConfig``; None takes :func:`default_deepmp_config`.  Without
-        a crop of its own, DeepMP crops to the dataset's ``metadata["image_roi"]`` if it has one.
+        a crop of its own, DeepMP crops to the square that holds the gallbladder, the dissection
+        line and both tool tips in the *training* images (:func:`dkmp.methods.deepmp_crop`).
+    confidence : float
+        Level of the confidence intervals over the repetitions.
+    workers : int
+        Processes that run the repetitions' jobs (one job: the methods trained on one scenario
+        in one repetition); the results are the same for any number.  With more than one, the
+        torch threads are shared out among them.
     progress : bool
     """
 
     n_demos: dict[str, int] = field(default_factory=lambda: dict(PAPER_SIZES))
-    seeds: int = 1
+    seeds: int = DEFAULT_SEEDS
+    deepmp_seeds: int = DEFAULT_DEEPMP_SEEDS
     seed: int = 0
     methods: tuple[str, ...] = METHODS
     n_steps: int = 100
     dkmp: DKMPConfig = field(default_factory=DKMPConfig)
     deepmp: Any = None
+    confidence: float = CONFIDENCE
+    workers: int = 1
     progress: bool = True
 
     def __post_init__(self) -> None:
         unknown = [m for m in self.methods if m not in METHODS]
         if unknown or not self.methods:
             raise InputError(f"methods: unknown {unknown}; expected some of {', '.join(METHODS)}")
-        if not isinstance(self.seeds, int) or self.seeds < 1:
-            raise InputError(f"seeds: expected a positive integer, got {self.seeds!r}")
+        for name in ("seeds", "deepmp_seeds", "workers"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise InputError(f"{name}: expected a positive integer, got {value!r}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise InputError(f"seed: expected an integer >= 0, got {self.seed!r}")
         if set(self.n_demos) != set(SCENARIOS):
             raise InputError(f"n_demos: expected sizes for {', '.join(SCENARIOS)}")
+        if not (isinstance(self.confidence, float) and 0.5 <= self.confidence < 1):
+            raise InputError(f"confidence: expected a level in [0.5, 1), got {self.confidence!r}")
+
+    @property
+    def repetition_seeds(self) -> list[int]:
+        """The seeds naming the repetitions, ``seed, seed+1, ...``."""
+        return [self.seed + k for k in range(self.seeds)]
+
+    @property
+    def n_deepmp(self) -> int:
+        """Repetitions that train DeepMP (0 when it is not among the methods)."""
+        return min(self.deepmp_seeds, self.seeds) if "DeepMP" in self.methods else 0
+
+
+def scenario_salt(scenario: str) -> int:
+    """A fixed number from the scenario's name, part of every seed a repetition draws."""
+    return zlib.crc32(f"dkmp.reproduce/{scenario}".encode())
+
+
+def repetition_seeds(seed: int, scenario: str) -> tuple[int, int]:
+    """The split seed and the training seed of repetition ``seed`` on ``scenario``.
+
+    Both from ``numpy.random.SeedSequence([seed, scenario_salt(scenario)])``: different for
+    the two scenarios, different from one repetition to the next, and in 0..2³²−1.
+
+    Returns
+    -------
+    split_seed, training_seed : int
+    """
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+        raise InputError(f"seed: expected an integer >= 0, got {seed!r}")
+    split_seed, training_seed = np.random.SeedSequence(
+        [int(seed), scenario_salt(scenario)]
+    ).generate_state(2)
+    return int(split_seed), int(training_seed)
+
+
+def endpoint_correlation(
+    a: Sequence[Demonstration], b: Sequence[Demonstration]
+) -> dict[str, float | int]:
+    """Correlation of the endpoints of two datasets at matched indices (``a[i]`` with ``b[i]``).
+
+    Twins across the scenarios (the same random draws behind demonstration ``i`` of both, as
+    when two datasets come from one unsalted seed) show as a high correlation; independent
+    datasets give about ``N(0, 1/√n)``.
+
+    Parameters
+    ----------
+    a, b : sequence of Demonstration
+        The first ``n = min(len(a), len(b))`` (at least 3) of each are compared.
+
+    Returns
+    -------
+    dict
+        ``r``: Pearson correlation of the centred endpoint vectors pooled over the three axes
+        (``Σ_i ⟨a_i − ā, b_i − b̄⟩ / √(Σ|a_i − ā|² Σ|b_i − b̄|²)``), ``r_x, r_y, r_z``: per
+        axis, ``n``, and ``chance``: ``1.96/√n``, the 95 % band of an independent pair.
+    """
+    n = min(len(a), len(b))
+    if n < 3:
+        raise InputError(
+            f"a, b: expected at least 3 demonstrations each, got {len(a)} and {len(b)}"
+        )
+    ea = np.stack([np.asarray(d.positions, float)[-1] for d in a[:n]])
+    eb = np.stack([np.asarray(d.positions, float)[-1] for d in b[:n]])
+    ca, cb = ea - ea.mean(axis=0), eb - eb.mean(axis=0)
+
+    def corr(x: np.ndarray, y: np.ndarray) -> float:
+        den = math.sqrt(float((x * x).sum()) * float((y * y).sum()))
+        return float((x * y).sum() / den) if den > 0 else 0.0
+
+    out: dict[str, float | int] = {"r": corr(ca, cb)}
+    for k, axis in enumerate("xyz"):
+        out[f"r_{axis}"] = corr(ca[:, k], cb[:, k])
+    out["n"] = n
+    out["chance"] = 1.96 / math.sqrt(n)
+    return out
+
+
+def with_exact_landmarks(demos: Sequence[Demonstration]) -> list[Demonstration] | None:
+    """Copies of ``demos`` whose ``landmarks`` are the exact ones (None if any lacks them)."""
+    if not demos or any(d.landmarks_exact is None for d in demos):
+        return None
+    return [replace(d, landmarks=d.landmarks_exact) for d in demos]
 
 
 def simulated_source(n_workers: int = 2, progress: bool = True) -> DatasetSource:
@@ -138,17 +274,21 @@ def simulated_source(n_workers: int = 2, progress: bool = True) -> DatasetSource
 
 
 def _make_method(
-    name: str, config: ReproduceConfig, seed: int, dataset: DemonstrationSet
-) -> Method:
-    roi = dataset.metadata.get("image_roi")
-    return make_method(
-        name,
-        seed,
-        dkmp=config.dkmp,
-        deepmp=config.deepmp,
-        crop=None if roi is None else tuple(roi),
-        progress=config.progress,
+    name: str,
+    config: ReproduceConfig,
+    seed: int,
+    metadata: dict[str, Any],
+    train: Sequence[Demonstration],
+) -> tuple[Method, dict[str, Any] | None]:
+    """A fresh method and, for DeepMP, the crop it got and how it was chosen."""
+    crop, info = None, None
+    if name == "DeepMP":
+        crop, how = deepmp_crop(train, metadata)
+        info = {"crop": None if crop is None else list(crop), "chosen_from": how}
+    method = make_method(
+        name, seed, dkmp=config.dkmp, deepmp=config.deepmp, crop=crop, progress=config.progress
     )
+    return method, info
 
 
 def _latency_ms(method: Method, demos: Sequence[Demonstration], n_steps: int) -> float:
@@ -165,64 +305,224 @@ def _latency_ms(method: Method, demos: Sequence[Demonstration], n_steps: int) ->
 
 @dataclass
 class _Run:
-    """Results of one seed."""
+    """Results of one repetition (or of one of its jobs: the methods trained on one scenario).
 
+    Small and plain (no demonstrations), so a worker process can send it back.
+    """
+
+    seed: int
     metrics: dict[tuple[str, str, str], Metrics] = field(default_factory=dict)
     latency_ms: dict[tuple[str, str], float] = field(default_factory=dict)
     stage_seconds: dict[str, float] = field(default_factory=dict)
-    predictions: dict[tuple[str, str], tuple[list[Demonstration], np.ndarray]] = field(
-        default_factory=dict
-    )
+    #: DKMP's predictions on the test split, (N, n_steps, 3), by (evaluated on, trained on).
+    predictions: dict[tuple[str, str], np.ndarray] = field(default_factory=dict)
+    seeds: dict[str, dict[str, int]] = field(default_factory=dict)
+    coverage: dict[tuple[str, str], dict[str, float]] = field(default_factory=dict)
+    deepmp_crop: dict[str, dict[str, Any]] = field(default_factory=dict)
+    oracle: dict[str, dict[str, Any]] = field(default_factory=dict)
+    attribution: dict[str, Any] | None = None
+
+    def merge(self, other: _Run) -> None:
+        """Add the results of another job of the same repetition."""
+        for name in (
+            "metrics",
+            "latency_ms",
+            "stage_seconds",
+            "predictions",
+            "seeds",
+            "coverage",
+            "deepmp_crop",
+            "oracle",
+        ):
+            getattr(self, name).update(getattr(other, name))
+        self.attribution = self.attribution or other.attribution
 
 
-def _run_seed(
-    config: ReproduceConfig, seed: int, source: DatasetSource, data_dir: Path | None, log
-) -> _Run:
-    run = _Run()
+def _build_datasets(
+    config: ReproduceConfig, source: DatasetSource, data_dir: Path, log
+) -> tuple[dict[str, DemonstrationSet], dict[str, float]]:
+    """Each scenario's dataset, built once and written to ``data_dir/<scenario>.h5``."""
     datasets: dict[str, DemonstrationSet] = {}
+    seconds: dict[str, float] = {}
     for scenario in SCENARIOS:
         t0 = time.perf_counter()
-        datasets[scenario] = source(scenario, config.n_demos[scenario], seed)
-        run.stage_seconds[f"data {scenario}"] = time.perf_counter() - t0
-        log(
-            f"[seed {seed}] {scenario}: {len(datasets[scenario])} demonstrations "
-            f"({run.stage_seconds[f'data {scenario}']:.1f} s)"
+        ds = source(scenario, config.n_demos[scenario], config.seed)
+        if not isinstance(ds, DemonstrationSet) or len(ds) != config.n_demos[scenario]:
+            size = len(ds) if isinstance(ds, DemonstrationSet) else "?"
+            raise InputError(
+                f"source: expected a DemonstrationSet of {config.n_demos[scenario]} {scenario} "
+                f"demonstrations, got {type(ds).__name__} of {size}"
+            )
+        datasets[scenario] = ds
+        seconds[f"data {scenario}"] = time.perf_counter() - t0
+        log(f"{scenario}: {len(ds)} demonstrations ({seconds[f'data {scenario}']:.1f} s)")
+        t0 = time.perf_counter()
+        write_dataset(data_dir / f"{scenario}.h5", ds, force=True)
+        seconds[f"write {scenario} data"] = time.perf_counter() - t0
+    return datasets, seconds
+
+
+def repetition_splits(
+    datasets: dict[str, DemonstrationSet], seed: int
+) -> tuple[dict[str, DemonstrationSet], dict[str, dict[str, int]]]:
+    """Both datasets with the paper's split of repetition ``seed``, and its seeds.
+
+    Returns
+    -------
+    splits : dict
+        Scenario → the dataset (same demonstrations) with that repetition's split.
+    seeds : dict
+        Scenario → ``{"split": ..., "training": ...}`` (:func:`repetition_seeds`).
+    """
+    splits, seeds = {}, {}
+    for scenario in SCENARIOS:
+        split_seed, training_seed = repetition_seeds(seed, scenario)
+        seeds[scenario] = {"split": split_seed, "training": training_seed}
+        splits[scenario] = datasets[scenario].with_paper_split(split_seed)
+    return splits, seeds
+
+
+def _jobs(config: ReproduceConfig) -> list[tuple[int, str]]:
+    """(repetition, scenario trained on) pairs; those that train DeepMP (slowest) first."""
+    jobs = [(k, s) for k in range(config.seeds) for s in SCENARIOS]
+    return sorted(jobs, key=lambda job: job[0] >= config.n_deepmp)
+
+
+def _run_job(
+    config: ReproduceConfig, k: int, trained_on: str, datasets: dict[str, DemonstrationSet]
+) -> _Run:
+    """Repetition ``k``: train every method on ``trained_on`` and evaluate the settings
+    trained on it, on that repetition's test splits."""
+    run = _Run(seed=config.seed + k)
+    splits, run.seeds = repetition_splits(datasets, run.seed)
+    ds = splits[trained_on]
+    train, val = ds.subset("train"), ds.subset("val")
+    for name in config.methods:
+        if name == "DeepMP" and k >= config.n_deepmp:
+            continue
+        t0 = time.perf_counter()
+        method, crop = _make_method(
+            name, config, run.seeds[trained_on]["training"], ds.metadata, train
         )
-        if data_dir is not None:
-            t0 = time.perf_counter()
-            write_dataset(data_dir / f"{scenario}-seed{seed}.h5", datasets[scenario], force=True)
-            run.stage_seconds[f"write {scenario} data"] = time.perf_counter() - t0
-    for trained_on in SCENARIOS:
-        train = datasets[trained_on].subset("train")
-        val = datasets[trained_on].subset("val")
-        for name in config.methods:
-            t0 = time.perf_counter()
-            method = _make_method(name, config, seed, datasets[trained_on]).fit(train, val)
-            run.stage_seconds[f"train {name} on {trained_on}"] = time.perf_counter() - t0
-            log(
-                f"[seed {seed}] trained {name} on {trained_on} "
-                f"({run.stage_seconds[f'train {name} on {trained_on}']:.1f} s)"
-            )
-            t0 = time.perf_counter()
-            for evaluated_on, setting_train in SETTINGS:
-                if setting_train != trained_on:
-                    continue
-                test = datasets[evaluated_on].subset("test")
-                pred = method.predict_trajectories(test, config.n_steps)
-                run.metrics[(evaluated_on, trained_on, name)] = evaluate_trajectories(pred, test)
-                if name == "DKMP":
-                    run.predictions[(evaluated_on, trained_on)] = (test, pred)
-            run.latency_ms[(trained_on, name)] = _latency_ms(
-                method, datasets[trained_on].subset("test"), config.n_steps
-            )
-            run.stage_seconds[f"evaluate {name} trained on {trained_on}"] = time.perf_counter() - t0
+        method.fit(train, val)
+        run.stage_seconds[f"train {name} on {trained_on}"] = time.perf_counter() - t0
+        if crop is not None:
+            run.deepmp_crop[trained_on] = crop
+        if name == ORACLE:
+            run.oracle[trained_on] = method.describe()
+        t0 = time.perf_counter()
+        for evaluated_on, setting_train in SETTINGS:
+            if setting_train != trained_on:
+                continue
+            test = splits[evaluated_on].subset("test")
+            pred = method.predict_trajectories(test, config.n_steps)
+            run.metrics[(evaluated_on, trained_on, name)] = evaluate_trajectories(pred, test)
+            if name == "DKMP":
+                _dkmp_extras(run, method, test, pred, evaluated_on, trained_on, config)
+        run.latency_ms[(trained_on, name)] = _latency_ms(
+            method, splits[trained_on].subset("test"), config.n_steps
+        )
+        run.stage_seconds[f"evaluate {name} trained on {trained_on}"] = time.perf_counter() - t0
     return run
 
 
-def _mean_std(values: list[float]) -> tuple[float, float]:
-    """Mean and sample standard deviation (ddof 1; 0 for a single seed)."""
-    arr = np.asarray(values, dtype=float)
-    return float(arr.mean()), float(arr.std(ddof=1)) if arr.size > 1 else 0.0
+def _dkmp_extras(
+    run: _Run,
+    policy,
+    test: list[Demonstration],
+    pred: np.ndarray,
+    evaluated_on: str,
+    trained_on: str,
+    config: ReproduceConfig,
+) -> None:
+    """DKMP's exact-landmark row, region coverage, Fig.-4 predictions and attribution example."""
+    from dkmp.study import region_coverage
+
+    key = (evaluated_on, trained_on)
+    run.predictions[key] = pred
+    exact = with_exact_landmarks(test)
+    if exact is not None:
+        pred_exact = policy.predict_trajectories(exact, config.n_steps)
+        # Scored against the same demonstrations: only the model's input differs.
+        run.metrics[(evaluated_on, trained_on, EXACT_ROW)] = evaluate_trajectories(pred_exact, test)
+    inside = policy.predict(np.stack([d.landmarks for d in test])).in_distribution
+    run.coverage[key] = {
+        "coverage": region_coverage(policy, test),
+        "stated": float(policy.calibration.coverage),
+        "in_distribution": float(np.mean(inside)),
+    }
+    if evaluated_on == trained_on == SCENARIOS[-1]:
+        case = test[0]
+        explanation = policy.explain(case.landmarks)
+        run.attribution = {
+            "trained_on": trained_on,
+            "evaluated_on": evaluated_on,
+            "test_case": 0,
+            "next_class": case.next_class,
+            "predicted_endpoint_mm": (pred[0, -1] * 1000).round(1).tolist(),
+            "demonstrated_endpoint_mm": (np.asarray(case.positions)[-1] * 1000).round(1).tolist(),
+            "completeness_error_mm": 1000 * explanation.completeness_error,
+            **explanation.to_dict(),
+        }
+
+
+# Worker processes: each reads the datasets written by the parent once, then runs jobs.
+_WORKER: dict[str, Any] = {}
+
+
+def _worker_init(config: ReproduceConfig, paths: dict[str, str], threads: int) -> None:
+    import torch
+
+    from dkmp.data import read_dataset
+
+    torch.set_num_threads(threads)
+    images = "DeepMP" in config.methods
+    _WORKER["config"] = replace(config, progress=False)
+    _WORKER["datasets"] = {
+        s: read_dataset(p, images=images, point_clouds=False, isolate=False)
+        for s, p in paths.items()
+    }
+
+
+def _worker_job(job: tuple[int, str]) -> tuple[int, str, _Run]:
+    k, trained_on = job
+    return k, trained_on, _run_job(_WORKER["config"], k, trained_on, _WORKER["datasets"])
+
+
+def _run_all(
+    config: ReproduceConfig, datasets: dict[str, DemonstrationSet], data_dir: Path, log
+) -> list[_Run]:
+    """Every repetition, in ``config.workers`` processes (the results do not depend on it)."""
+    runs = [_Run(seed=config.seed + k) for k in range(config.seeds)]
+    jobs = _jobs(config)
+    done = 0
+
+    def finished(k: int, trained_on: str, part: _Run) -> None:
+        nonlocal done
+        runs[k].merge(part)
+        done += 1
+        times = ", ".join(
+            f"{stage[len('train ') : stage.rindex(' on ')]} {sec:.1f} s"
+            for stage, sec in part.stage_seconds.items()
+            if stage.startswith("train")
+        )
+        log(f"[{done}/{len(jobs)}] seed {part.seed}, trained on {trained_on}: {times}")
+
+    if config.workers == 1:
+        for k, trained_on in jobs:
+            finished(k, trained_on, _run_job(config, k, trained_on, datasets))
+        return runs
+    import multiprocessing
+
+    import torch
+
+    paths = {s: str(data_dir / f"{s}.h5") for s in SCENARIOS}
+    ctx = multiprocessing.get_context("spawn")
+    threads = max(1, torch.get_num_threads() // config.workers)
+    with ctx.Pool(config.workers, _worker_init, (config, paths, threads)) as pool:
+        for k, trained_on, part in pool.imap_unordered(_worker_job, jobs, chunksize=1):
+            finished(k, trained_on, part)
+    return runs
 
 
 #: What the report says of the data, by the name of their source.
@@ -243,11 +543,12 @@ def run_reproduction(
     log: Callable[[str], None] = print,
     source_name: str | None = None,
 ) -> dict[str, Any]:
-    """Run the reproduction and write ``report.md``, ``metrics.json``, ``table.csv`` and one
-    ``fig4-<evaluated>-from-<trained>.png`` per setting into ``out`` (atomically).
+    """Run the reproduction and write ``report.md``, ``metrics.json``, ``table.csv``, the
+    datasets (``data/<scenario>.h5``) and one ``fig4-<evaluated>-from-<trained>.png`` per
+    setting into ``out`` (atomically).
 
-    ``source`` defaults to the simulator; ``source_name`` (``"sim"``, ``"toy"`` or any text)
-    says in the report where the data came from.
+    ``source`` defaults to the simulator and is called once per scenario; ``source_name``
+    (``"sim"``, ``"toy"`` or any text) says in the report where the data came from.
 
     Returns
     -------
@@ -261,19 +562,28 @@ def run_reproduction(
     with atomic_directory(out, force=force) as tmp:
         data_dir = tmp / "data"
         data_dir.mkdir()
-        runs = [
-            _run_seed(config, config.seed + k, source, data_dir, log) for k in range(config.seeds)
-        ]
+        datasets, data_seconds = _build_datasets(config, source, data_dir, log)
+        t0 = time.perf_counter()
+        runs = _run_all(config, datasets, data_dir, log)
         summary = _summarize(config, runs, time.perf_counter() - start)
         summary["data_source"] = source_name
+        summary["data_seconds"] = data_seconds
+        summary["repetition_seconds"] = time.perf_counter() - t0
+        summary["workers"] = config.workers
+        summary["cross_scenario_correlation"] = endpoint_correlation(
+            datasets["phantom"].demos, datasets["ex-vivo"].demos
+        )
+        summary["clicked_landmarks"] = {s: _click_error_mm(datasets[s].demos) for s in SCENARIOS}
         first = runs[0]
-        for (evaluated_on, trained_on), (test, pred) in first.predictions.items():
+        splits, _ = repetition_splits(datasets, first.seed)
+        for (evaluated_on, trained_on), pred in first.predictions.items():
+            test = splits[evaluated_on].subset("test")
             plot_top_view(
                 test,
                 pred,
                 tmp / f"fig4-{evaluated_on}-from-{trained_on}.png",
                 f"DKMP trained on {trained_on}, tested on {evaluated_on} "
-                f"(seed {config.seed}, n={len(test)})",
+                f"(seed {first.seed}, n={len(test)})",
             )
         rows = [
             TableRow(
@@ -283,49 +593,118 @@ def run_reproduction(
                 Metrics(e["n_test"], *(e[c] for c in METRIC_COLUMNS)),
             )
             for e in summary["results"]
-        ]  # means over the seeds, like report.md
+        ]  # means over the repetitions, like report.md
+        summary["total_seconds"] = time.perf_counter() - start
         (tmp / "table.csv").write_text(csv_table(rows))
         (tmp / "metrics.json").write_text(json.dumps(summary, indent=2) + "\n")
         (tmp / "report.md").write_text(render_report(summary))
     return summary
 
 
+def _click_error_mm(demos: Sequence[Demonstration]) -> float | None:
+    """Mean distance (mm) of the clicked landmarks from the exact ones (None if unknown)."""
+    pairs = [(d.landmarks, d.landmarks_exact) for d in demos if d.landmarks_exact is not None]
+    if not pairs:
+        return None
+    return float(np.mean([np.linalg.norm(a - b, axis=1).mean() for a, b in pairs]) * 1000)
+
+
+def _ci(values: list[float], level: float) -> tuple[float, float | None]:
+    """Mean and t-interval half-width (None for a single value, JSON has no NaN)."""
+    mean, half = t_interval(values, level)
+    return mean, None if math.isnan(half) else half
+
+
+def _rows(config: ReproduceConfig) -> list[str]:
+    """Table rows in order: the methods, with DKMP's exact-landmark row after DKMP."""
+    out = []
+    for name in config.methods:
+        out.append(name)
+        if name == "DKMP":
+            out.append(EXACT_ROW)
+    return out
+
+
+#: The numbers whose confidence interval over repetitions the report gives.
+CI_FIELDS = ("endpoint_mm", "trajectory_mm", "success_rate")
+
+
 def _summarize(config: ReproduceConfig, runs: list[_Run], seconds: float) -> dict[str, Any]:
-    fields = METRIC_COLUMNS
+    level = config.confidence
     results = []
     for evaluated_on, trained_on in SETTINGS:
-        for name in config.methods:
-            per_seed = [r.metrics[(evaluated_on, trained_on, name)] for r in runs]
+        for name in _rows(config):
+            key = (evaluated_on, trained_on, name)
+            present = [r for r in runs if key in r.metrics]
+            if not present:
+                continue
+            per_seed = [r.metrics[key] for r in present]
             entry: dict[str, Any] = {
                 "evaluated_on": evaluated_on,
                 "trained_on": trained_on,
                 "method": name,
                 "n_test": per_seed[0].n,
+                "n_seeds": len(present),
+                "seeds": [r.seed for r in present],
                 "per_seed": [m.to_dict() for m in per_seed],
             }
-            for f in fields:
-                entry[f], entry[f + "_seed_std"] = _mean_std([getattr(m, f) for m in per_seed])
-            entry["latency_ms"], entry["latency_ms_seed_std"] = _mean_std(
-                [r.latency_ms[(trained_on, name)] for r in runs]
-            )
+            for f in METRIC_COLUMNS:
+                values = [getattr(m, f) for m in per_seed]
+                entry[f], half = _ci(values, level)
+                entry[f + "_seed_std"] = float(np.std(values, ddof=1)) if len(values) > 1 else 0.0
+                if f in CI_FIELDS:
+                    entry[f + "_ci95"] = half
+            method = "DKMP" if name == EXACT_ROW else name
+            latencies = [r.latency_ms[(trained_on, method)] for r in present]
+            entry["latency_ms"] = float(np.mean(latencies))
             paper = PAPER_TABLE.get((evaluated_on, trained_on, name))
-            entry["paper"] = None if paper is None else dict(zip(fields[:4], paper))
+            entry["paper"] = None if paper is None else dict(zip(METRIC_COLUMNS[:4], paper))
             if name == "DKMP":
                 entry["paper_success_rate"] = PAPER_SUCCESS[(evaluated_on, trained_on)]
             results.append(entry)
-    stages: dict[str, list[float]] = {}
+    coverage = []
+    for evaluated_on, trained_on in SETTINGS:
+        recs = [
+            r.coverage[(evaluated_on, trained_on)]
+            for r in runs
+            if (evaluated_on, trained_on) in r.coverage
+        ]
+        if not recs:
+            continue
+        entry = {"evaluated_on": evaluated_on, "trained_on": trained_on, "n_seeds": len(recs)}
+        for f in ("coverage", "in_distribution"):
+            entry[f], entry[f + "_ci95"] = _ci([c[f] for c in recs], level)
+        entry["stated"] = recs[0]["stated"]
+        entry["per_seed"] = recs
+        coverage.append(entry)
+    stages: dict[str, float] = {}
     for r in runs:
         for k, v in r.stage_seconds.items():
-            stages.setdefault(k, []).append(v)
+            stages[k] = stages.get(k, 0.0) + v
     return {
         "format": "dkmp-reproduction",
-        "format_version": 1,
-        "seeds": [config.seed + k for k in range(config.seeds)],
+        "format_version": 2,
+        "data_seed": config.seed,
+        "seeds": config.repetition_seeds,
+        "deepmp_seeds": [r.seed for r in runs[: config.n_deepmp]],
+        "repetitions": [
+            {
+                "seed": r.seed,
+                "split_and_training_seeds": r.seeds,
+                "deepmp_crop": r.deepmp_crop,
+                "oracle": r.oracle,
+            }
+            for r in runs
+        ],
+        "confidence": level,
+        "interval": f"Student's t over the repetitions, {100 * level:g} % two-sided",
         "n_demos": config.n_demos,
         "n_steps": config.n_steps,
         "methods": list(config.methods),
         "results": results,
-        "stage_seconds": {k: float(np.mean(v)) for k, v in stages.items()},
+        "coverage": coverage,
+        "attribution": runs[0].attribution,
+        "stage_seconds": stages,
         "total_seconds": seconds,
         "machine": f"{platform.machine()}, {os.cpu_count()} cores, Python "
         f"{platform.python_version()}",
@@ -338,21 +717,15 @@ def _summarize(config: ReproduceConfig, runs: list[_Run], seconds: float) -> dic
 # Report
 
 
-def _cell(e: dict[str, Any]) -> str:
-    s = (
-        f"{e['endpoint_mm']:.1f} ± {e['endpoint_std_mm']:.1f} / "
-        f"{e['trajectory_mm']:.1f} ± {e['trajectory_std_mm']:.1f}"
-    )
-    if len(e["per_seed"]) > 1:
-        s += f" (seeds: ±{e['endpoint_mm_seed_std']:.1f} / ±{e['trajectory_mm_seed_std']:.1f})"
-    return s
+def _pm(mean: float, half: float | None, scale: float = 1.0, digits: int = 1) -> str:
+    """``mean ± half`` (the half-width of the confidence interval), or ``mean`` alone."""
+    if half is None:
+        return f"{mean * scale:.{digits}f}"
+    return f"{mean * scale:.{digits}f} ± {half * scale:.{digits}f}"
 
 
 def _rate(e: dict[str, Any]) -> str:
-    s = f"{100 * e['success_rate']:.0f} %"
-    if len(e["per_seed"]) > 1:
-        s += f" ± {100 * e['success_rate_seed_std']:.0f}"
-    return s
+    return _pm(e["success_rate"], e["success_rate_ci95"], 100, 0) + " %"
 
 
 def _find(summary: dict[str, Any], evaluated_on: str, trained_on: str, method: str):
@@ -391,10 +764,10 @@ def _comparisons(summary: dict[str, Any]) -> list[str]:
             p = PAPER_TABLE[(evaluated_on, trained_on, "DKMP")]
             ratio = d["endpoint_mm"] / p[0]
             out.append(
-                f"{label}, DKMP endpoint error {d['endpoint_mm']:.1f} mm vs the paper's {p[0]} mm "
-                f"({ratio:.2f}×: {'within' if 0.5 <= ratio <= 2 else 'outside'} a factor of two); "
-                f"direction success {100 * d['success_rate']:.0f} % vs "
-                f"{100 * PAPER_SUCCESS[(evaluated_on, trained_on)]:.0f} %."
+                f"{label}, DKMP endpoint error {_pm(d['endpoint_mm'], d['endpoint_mm_ci95'])} mm "
+                f"vs the paper's {p[0]} mm ({ratio:.2f}×: "
+                f"{'within' if 0.5 <= ratio <= 2 else 'outside'} a factor of two); direction "
+                f"success {_rate(d)} vs {100 * PAPER_SUCCESS[(evaluated_on, trained_on)]:.0f} %."
             )
         if d is not None and m is not None:
             pd, sd, *_ = PAPER_TABLE[(evaluated_on, trained_on, "DKMP")]
@@ -413,6 +786,24 @@ def _comparisons(summary: dict[str, Any]) -> list[str]:
                 f"{m['endpoint_mm']:.1f} mm), {paper} in the paper ({pd} vs {pm} mm) — "
                 f"{_agreement(ours, paper)}."
             )
+        o = _find(summary, evaluated_on, trained_on, ORACLE)
+        x = _find(summary, evaluated_on, trained_on, EXACT_ROW)
+        if d is not None and (o is not None or x is not None):
+            text = f"{label}, what DKMP's error is made of:"
+            if o is not None:
+                text += (
+                    f" the oracle on the hidden scene parameters errs "
+                    f"{_pm(o['endpoint_mm'], o['endpoint_mm_ci95'])} mm, so "
+                    f"{d['endpoint_mm'] - o['endpoint_mm']:.1f} mm of DKMP's "
+                    f"{d['endpoint_mm']:.1f} mm are above the floor;"
+                )
+            if x is not None:
+                text += (
+                    f" on the exact landmarks the same DKMP models err "
+                    f"{_pm(x['endpoint_mm'], x['endpoint_mm_ci95'])} mm, so the click noise "
+                    f"costs {d['endpoint_mm'] - x['endpoint_mm']:.1f} mm."
+                )
+            out.append(text.rstrip(";") + ("" if text.endswith(".") else "."))
     d_in = _find(summary, "ex-vivo", "ex-vivo", "DKMP")
     d_x = _find(summary, "ex-vivo", "phantom", "DKMP")
     if d_in is not None and d_x is not None:
@@ -437,53 +828,226 @@ def _comparisons(summary: dict[str, Any]) -> list[str]:
         )
         if d is not None and r is not None:
             out.append(
-                f"ex vivo → ex vivo, {name}: {r['endpoint_mm']:.1f} mm endpoint error against "
-                f"DKMP's {d['endpoint_mm']:.1f} mm."
+                f"ex vivo → ex vivo, {name}: {_pm(r['endpoint_mm'], r['endpoint_mm_ci95'])} mm "
+                f"endpoint error against DKMP's {_pm(d['endpoint_mm'], d['endpoint_mm_ci95'])} mm."
             )
     return out
+
+
+def _paper_cell(e: dict[str, Any]) -> str:
+    p = e["paper"]
+    if p is None:
+        return ""
+    return (
+        f"{p['endpoint_mm']} ± {p['endpoint_std_mm']} / {p['trajectory_mm']} ± "
+        f"{p['trajectory_std_mm']}"
+    )
+
+
+def table_i(summary: dict[str, Any]) -> list[str]:
+    """Table I as markdown lines: ours (mean ± 95 % CI over repetitions) beside the paper's."""
+    lines = [
+        "| Evaluated on | Trained on | Method | p (mm) | τ (mm) | σp / στ (mm) | seeds | "
+        "Paper p ± σp / τ ± στ |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for e in summary["results"]:
+        lines.append(
+            f"| {e['evaluated_on']} | {e['trained_on']} | {e['method']} | "
+            f"{_pm(e['endpoint_mm'], e['endpoint_mm_ci95'])} | "
+            f"{_pm(e['trajectory_mm'], e['trajectory_mm_ci95'])} | "
+            f"{e['endpoint_std_mm']:.1f} / {e['trajectory_std_mm']:.1f} | {e['n_seeds']} | "
+            f"{_paper_cell(e)} |"
+        )
+    return lines
+
+
+def success_table(summary: dict[str, Any]) -> list[str]:
+    """Direction success rates as markdown lines (mean ± 95 % CI over repetitions)."""
+    rows = list(dict.fromkeys(e["method"] for e in summary["results"]))
+    lines = [
+        "| Evaluated on | Trained on | " + " | ".join(rows) + " | Demos | Paper (DKMP) |",
+        "|---|---|" + "---|" * (len(rows) + 2),
+    ]
+    for evaluated_on, trained_on in SETTINGS:
+        entries = [_find(summary, evaluated_on, trained_on, m) for m in rows]
+        cells = ["" if e is None else _rate(e) for e in entries]
+        demo = next(e for e in entries if e is not None)
+        lines.append(
+            f"| {evaluated_on} | {trained_on} | "
+            + " | ".join(cells)
+            + f" | {100 * demo['demo_success_rate']:.0f} % | "
+            f"{100 * PAPER_SUCCESS[(evaluated_on, trained_on)]:.0f} % |"
+        )
+    return lines
+
+
+def latency_table(summary: dict[str, Any]) -> list[str]:
+    """Median time of one prediction per method (mean over repetitions) as markdown lines."""
+    methods = summary["methods"]
+    lines = [
+        "| Trained on | " + " | ".join(methods) + " | Paper (DKMP) |",
+        "|---|" + "---|" * (len(methods) + 1),
+    ]
+    for trained_on in SCENARIOS:
+        cells = []
+        for m in methods:
+            e = _find(summary, trained_on, trained_on, m)
+            cells.append("" if e is None else f"{e['latency_ms']:.3f}")
+        lines.append(
+            f"| {trained_on} | " + " | ".join(cells) + f" | {PAPER_INFERENCE_MS[trained_on]} |"
+        )
+    return lines
+
+
+def _data_lines(summary: dict[str, Any]) -> list[str]:
+    corr = summary.get("cross_scenario_correlation")
+    lines = []
+    if corr is not None:
+        ok = abs(corr["r"]) < MAX_CROSS_CORRELATION
+        lines.append(
+            f"Independence of the two datasets: the correlation of the endpoints of phantom "
+            f"demonstration i and ex vivo demonstration i (i < {corr['n']}) is r = "
+            f"{corr['r']:.3f} (per axis x {corr['r_x']:.3f}, y {corr['r_y']:.3f}, z "
+            f"{corr['r_z']:.3f}; an independent pair lies within ±{corr['chance']:.3f} in 95 % "
+            f"of draws) — {'below' if ok else 'NOT below'} {MAX_CROSS_CORRELATION}, "
+            f"{'no' if ok else 'possible'} cross-scenario twins."
+        )
+    clicks = summary.get("clicked_landmarks") or {}
+    known = {s: v for s, v in clicks.items() if v is not None}
+    if known:
+        lines.append(
+            "Every landmark-based method sees the clicked landmarks, as in the paper; they lie "
+            + ", ".join(f"{v:.1f} mm ({s})" for s, v in known.items())
+            + " from the exact ones on average. The row *DKMP (exact landmarks)* gives the same "
+            "DKMP models the exact landmarks (scored against the same demonstrations)."
+        )
+    else:
+        lines.append(
+            "The data carry no exact landmarks, so there is no *DKMP (exact landmarks)* row."
+        )
+    return lines
+
+
+def _oracle_lines(summary: dict[str, Any]) -> list[str]:
+    described = [
+        (rep["seed"], s, o) for rep in summary["repetitions"] for s, o in rep["oracle"].items()
+    ]
+    if not described:
+        return []
+    params = described[0][2]["parameters"]
+    kinds = sorted({o["kernel"] for _, _, o in described})
+    n_features = sorted({o["n_features"] for _, _, o in described})
+    return [
+        "",
+        "## The oracle",
+        "",
+        "The *oracle* row is the floor no landmark-based method can be expected to beat: kernel "
+        "ridge regression of the endpoint displacement on the simulator's **hidden** scene "
+        f"parameters ({', '.join(f'`{p}`' for p in params)}, flattened to "
+        f"{'/'.join(map(str, n_features))} numbers with the class of the next dissection point "
+        "and the true grasp point), kernel (linear, Gaussian or both), width and penalty chosen "
+        f"on the validation split (chosen here: {', '.join(kinds)}); the trajectory is the "
+        "ProMP conditioned on the grasp point and that endpoint, as DKMP conditions its own. "
+        "It does not see the retraction's own drawn plan (the demonstrator's speed, path and "
+        "target tension for that retraction), which is what remains of its error "
+        "(`dkmp.baselines.oracle`).",
+    ]
+
+
+def _coverage_lines(summary: dict[str, Any]) -> list[str]:
+    if not summary.get("coverage"):
+        return []
+    lines = [
+        "",
+        "## DKMP's calibrated endpoint region",
+        "",
+        "How often the demonstrated endpoint lies inside the endpoint region DKMP states with "
+        "each prediction (split-conformal, calibrated on the validation split), and the share "
+        "of test scenes inside the training envelope; mean ± 95 % CI over the repetitions.",
+        "",
+        "| Trained on | Evaluated on | stated | measured coverage | scenes inside the envelope |",
+        "|---|---|---|---|---|",
+    ]
+    for e in summary["coverage"]:
+        lines.append(
+            f"| {e['trained_on']} | {e['evaluated_on']} | {100 * e['stated']:.0f} % | "
+            f"{_pm(e['coverage'], e['coverage_ci95'], 100, 0)} % | "
+            f"{_pm(e['in_distribution'], e['in_distribution_ci95'], 100, 0)} % |"
+        )
+    a = summary.get("attribution")
+    if a is not None:
+        lines += [
+            "",
+            f"Attribution example (`DKMPPolicy.explain`, seed {summary['seeds'][0]}, trained on "
+            f"{a['trained_on']}, first test scene, next dissection point {a['next_class']}; "
+            f"predicted endpoint {a['predicted_endpoint_mm']} mm, demonstrated "
+            f"{a['demonstrated_endpoint_mm']} mm):",
+            "",
+            f"> {a['sentence']}",
+        ]
+    return lines
 
 
 def render_report(summary: dict[str, Any]) -> str:
     """The markdown report of a reproduction summary."""
     seeds = summary["seeds"]
     deep = summary["deepmp_config"]
+    n_deep = len(summary["deepmp_seeds"])
     lines = [
         "# DKMP reproduction report",
         "",
-        f"Seeds {', '.join(map(str, seeds))}; demonstrations: "
+        f"Data seed {summary['data_seed']}: "
         + ", ".join(f"{k} {v}" for k, v in summary["n_demos"].items())
-        + f"; trajectories compared at {summary['n_steps']} phases; {summary['machine']}; "
+        + f" demonstrations, built once; {len(seeds)} repetitions of split, training and "
+        f"evaluation on them (seeds {', '.join(map(str, seeds))}: each draws the split seed and "
+        "the training seed of each scenario from the seed and the scenario's name); "
+        f"trajectories compared at {summary['n_steps']} phases; {summary['machine']}; "
         f"total {summary['total_seconds']:.0f} s.",
         "",
         SOURCE_DESCRIPTIONS.get(summary.get("data_source"), "Data from a custom source."),
         "",
-        "Table, success rates and times are means over the seeds (± their standard deviation "
-        "where there are several); the Fig.-4 plots show the first seed.",
+        f"Every number is the mean over the repetitions; ± is the half-width of its "
+        f"{100 * summary['confidence']:g} % confidence interval ({summary['interval']}; none "
+        "with a single repetition). σp and στ are the spreads over the test cases (Eq. 3, 4), "
+        "averaged over the repetitions. The Fig.-4 plots show the first repetition.",
         "",
-        f"CPU time forces a smaller DeepMP: it sees {deep['image_size']} × {deep['image_size']} "
-        "pixels of the image's region of interest (the part that holds the gallbladder and both "
-        f"tools, when the dataset records one) instead of the paper's 256 × 256 image, and trains "
-        f"its autoencoder for at most {deep['autoencoder_epochs']} epochs.",
-        "",
-        "## Table I: endpoint and trajectory accuracy, p ± σp / τ ± στ (mm)",
-        "",
-        "| Evaluated on | Trained on | Method | Ours | Paper |",
-        "|---|---|---|---|---|",
     ]
-    for e in summary["results"]:
-        p = e["paper"]
-        paper = (
-            ""
-            if p is None
-            else (
-                f"{p['endpoint_mm']} ± {p['endpoint_std_mm']} / {p['trajectory_mm']} ± "
-                f"{p['trajectory_std_mm']}"
-            )
+    if "DeepMP" in summary["methods"]:
+        crops = sorted(
+            {
+                f"{c['crop'][2]} × {c['crop'][3]} px" if c["crop"] else "whole image"
+                for rep in summary["repetitions"]
+                for c in rep["deepmp_crop"].values()
+            }
         )
-        lines.append(
-            f"| {e['evaluated_on']} | {e['trained_on']} | {e['method']} | {_cell(e)} | {paper} |"
+        how = sorted(
+            {
+                c["chosen_from"]
+                for rep in summary["repetitions"]
+                for c in rep["deepmp_crop"].values()
+            }
         )
+        lines += [
+            f"CPU time forces a smaller DeepMP: it is trained in {n_deep} of the {len(seeds)} "
+            f"repetitions only (seeds {', '.join(map(str, summary['deepmp_seeds']))}; the whole "
+            "run must fit in 10 minutes on two cores), sees "
+            f"{deep['image_size']} × {deep['image_size']} pixels instead of the paper's 256 × "
+            f"256 image, and trains its autoencoder for at most {deep['autoencoder_epochs']} "
+            f"epochs. Its image is cropped to the square that holds the gallbladder, the "
+            f"dissection line and both tool tips in the training images ({', '.join(how)}: "
+            f"{', '.join(crops)}); the test images play no part in it.",
+            "",
+        ]
+    lines += _data_lines(summary)
     lines += [
+        "",
+        "## Table I: endpoint and trajectory accuracy (mm)",
+        "",
+        "p and τ: mean endpoint (Eq. 3) and trajectory (Eq. 4) error, ± the 95 % confidence "
+        "interval over the repetitions; σp / στ: their spread over the test cases.",
+        "",
+        *table_i(summary),
         "",
         "## Direction success rate",
         "",
@@ -491,41 +1055,27 @@ def render_report(summary: dict[str, Any]) -> str:
         "of the next dissection point asks (`dkmp.evaluation.DirectionRule`). "
         "'Demos' is the rate of the test demonstrations themselves.",
         "",
-        "| Evaluated on | Trained on | "
-        + " | ".join(summary["methods"])
-        + " | Demos | Paper (DKMP) |",
-        "|---|---|" + "---|" * (len(summary["methods"]) + 2),
-    ]
-    for evaluated_on, trained_on in SETTINGS:
-        cells = [_rate(_find(summary, evaluated_on, trained_on, m)) for m in summary["methods"]]
-        demo = _find(summary, evaluated_on, trained_on, summary["methods"][0])
-        lines.append(
-            f"| {evaluated_on} | {trained_on} | "
-            + " | ".join(cells)
-            + f" | {100 * demo['demo_success_rate']:.0f} % | "
-            f"{100 * PAPER_SUCCESS[(evaluated_on, trained_on)]:.0f} % |"
-        )
-    lines += [
+        *success_table(summary),
         "",
         "## Inference time per prediction (ms, one scene, median)",
         "",
-        "| Trained on | " + " | ".join(summary["methods"]) + " | Paper (DKMP) |",
-        "|---|" + "---|" * (len(summary["methods"]) + 1),
+        *latency_table(summary),
     ]
-    for trained_on in SCENARIOS:
-        cells = [
-            f"{_find(summary, trained_on, trained_on, m)['latency_ms']:.3f}"
-            for m in summary["methods"]
-        ]
-        lines.append(
-            f"| {trained_on} | " + " | ".join(cells) + f" | {PAPER_INFERENCE_MS[trained_on]} |"
-        )
+    lines += _oracle_lines(summary)
+    lines += _coverage_lines(summary)
     lines += ["", "## Fig. 4: DKMP's predictions, view from above", ""]
     for evaluated_on, trained_on in SETTINGS:
         lines.append(f"![{trained_on} → {evaluated_on}](fig4-{evaluated_on}-from-{trained_on}.png)")
     lines += ["", "## Where we agree with the paper, and where not", ""]
     lines += [f"- {s}" for s in _comparisons(summary)]
     lines += ["", WHY_WE_DIFFER]
-    lines += ["", "## Time per stage (s, mean over seeds)", "", "| stage | seconds |", "|---|---|"]
+    lines += [
+        "",
+        "## Time per stage (s, total over the repetitions)",
+        "",
+        "| stage | seconds |",
+        "|---|---|",
+    ]
+    lines += [f"| {k} | {v:.1f} |" for k, v in summary.get("data_seconds", {}).items()]
     lines += [f"| {k} | {v:.1f} |" for k, v in summary["stage_seconds"].items()]
     return "\n".join(lines) + "\n"
