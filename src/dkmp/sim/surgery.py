@@ -27,7 +27,6 @@ from dkmp.landmarks import validate_landmarks
 from dkmp.sim.camera import CameraConfig, point_cloud
 from dkmp.sim.dissection import CLASS_RANGES
 from dkmp.sim.expert import (
-    DemonstrationFault,
     ExpertConfig,
     Retraction,
     plan_retraction,
@@ -115,7 +114,7 @@ class EpisodeConfig:
     store_scene_model: bool = False
 
 
-def _crop(scene: Scene, margin: float) -> tuple[np.ndarray, np.ndarray]:
+def cloud_crop(scene: Scene, margin: float) -> tuple[np.ndarray, np.ndarray]:
     """x, y box around the line, the neck and the tools, grown by ``margin``."""
     marks = scene.landmarks
     pts = np.concatenate([scene.dissection_line()[:, :2], marks[:, :2]])
@@ -133,19 +132,18 @@ def _retract_until_rule(
     faults: list[str] = []
     while True:
         rplan = plan_retraction(plan.scenario, step.next_class, scene.next_s, profile, rng, *gains)
-        try:
-            rec = retract(scene, rplan, cfg)
-        except DemonstrationFault as fault:
+        rec = retract(scene, rplan, cfg)
+        if rec.fault is not None and attempt < cfg.max_attempts:
             # The executor's safety checks stopped it (a contact-model force spike): redo from
             # the same state with a fresh plan, as a demonstrator would after a safety stop.
-            if attempt >= cfg.max_attempts:
-                raise
-            faults.append(str(fault.outcome.fault))
+            faults.append(rec.fault)
             scene.restore(before)
             attempt += 1
             continue
         rec.faults = tuple(faults)
         if rec.rule_met or attempt >= cfg.max_attempts:
+            # After the last attempt the demonstration is kept as it is (and marked: rule_met,
+            # expert_fault): people's demonstrations are not all perfect either.
             return rec, attempt
         # Redo from the same state, pulling more in the directions that fell short.
         short = shortfall(rec.positions[-1] - rec.positions[0], step.next_class, cfg)
@@ -154,11 +152,12 @@ def _retract_until_rule(
         attempt += 1
 
 
-def _relax_and_release(scene: Scene, start: np.ndarray) -> None:
-    """Ease the grasper back over ``start`` (RELAX_TIME), open the jaws, let the tissue settle."""
+def relax_and_release(scene: Scene, start: np.ndarray, seconds: float = RELAX_TIME) -> None:
+    """Ease the grasper back over ``start`` (in ``seconds``), open the jaws, let the tissue
+    settle."""
     # Back to just above where the retraction started: pressing the held tissue down onto the
     # liver at the speed of this move would push it into the liver.
-    scene.move_grasper(start + np.array([0.0, 0.0, RELAX_HEIGHT]), RELAX_TIME, relax=True)
+    scene.move_grasper(start + np.array([0.0, 0.0, RELAX_HEIGHT]), seconds, relax=True)
     scene.release()
     scene.command_grasper(scene.grasper_position() + np.array([0.0, 0.0, 0.02]))
     scene.settle(RELEASE_SETTLE_TIME, relax=True)
@@ -201,7 +200,7 @@ def run_episode(
             scene.set_lighting(step.lighting)
             demos.append(_one_step(scene, plan, k, step, profile.click_scale, rng, config))
             if k + 1 < len(plan.steps):
-                _relax_and_release(scene, demos[-1].positions[0])
+                relax_and_release(scene, demos[-1].positions[0])
     finally:
         scene.close()
     return demos
@@ -219,10 +218,10 @@ def _one_step(
     cam = config.camera
     frame = scene.render()
     exact = scene.landmarks
-    cloud, _ = point_cloud(frame, cam, rng.camera, crop=_crop(scene, cam.crop_margin))
-    clicked, clicked_ok = _click(cloud, exact, cam, rng.clicks, click_scale)
+    cloud, _ = point_cloud(frame, cam, rng.camera, crop=cloud_crop(scene, cam.crop_margin))
+    clicked, clicked_ok = click_landmarks(cloud, exact, cam, rng.clicks, click_scale)
     model_bytes = scene.scene_model_bytes() if config.store_scene_model else None
-    hidden = _hidden_state(scene, plan, k, step)
+    hidden = hidden_state(scene, plan, k, step)
     rest_force = float(np.linalg.norm(scene.tissue_force()))
     # A demonstration that misses the rule after every retry is kept as it is (and marked):
     # people's demonstrations are not all perfect either; docs/simulation.md gives the rate.
@@ -240,6 +239,7 @@ def _one_step(
         "landmarks_clicked": clicked_ok,
         "expert_attempts": attempts,
         "expert_faults": list(rec.faults),
+        "expert_fault": rec.fault,
         "rule_met": rec.rule_met,
         "expert_corrections": rec.corrections,
         "rest_force": rest_force,
@@ -271,7 +271,7 @@ def _one_step(
 MAX_CLICK_ROUNDS = 5
 
 
-def _click(
+def click_landmarks(
     cloud: np.ndarray,
     exact: np.ndarray,
     cam: CameraConfig,
@@ -292,7 +292,7 @@ def _click(
     return exact.copy(), False
 
 
-def _hidden_state(scene: Scene, plan: EpisodePlan, k: int, step: StepPlan) -> dict[str, object]:
+def hidden_state(scene: Scene, plan: EpisodePlan, k: int, step: StepPlan) -> dict[str, object]:
     """Every scene parameter a method does not see directly (for oracle regressions)."""
     r, c = scene.layout.row_col(scene.grasp_vertex)
     line = scene.attachment.boundary
