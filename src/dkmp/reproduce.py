@@ -904,14 +904,22 @@ def _data_lines(summary: dict[str, Any]) -> list[str]:
     corr = summary.get("cross_scenario_correlation")
     lines = []
     if corr is not None:
-        ok = abs(corr["r"]) < MAX_CROSS_CORRELATION
+        r = abs(corr["r"])
+        if r < MAX_CROSS_CORRELATION:
+            verdict = f"below {MAX_CROSS_CORRELATION}: no cross-scenario twins"
+        elif r < corr["chance"]:
+            verdict = (
+                f"above {MAX_CROSS_CORRELATION} but within chance for {corr['n']} pairs: no sign "
+                "of cross-scenario twins"
+            )
+        else:
+            verdict = "outside the chance band: the two datasets may share random draws"
         lines.append(
             f"Independence of the two datasets: the correlation of the endpoints of phantom "
             f"demonstration i and ex vivo demonstration i (i < {corr['n']}) is r = "
             f"{corr['r']:.3f} (per axis x {corr['r_x']:.3f}, y {corr['r_y']:.3f}, z "
             f"{corr['r_z']:.3f}; an independent pair lies within ±{corr['chance']:.3f} in 95 % "
-            f"of draws) — {'below' if ok else 'NOT below'} {MAX_CROSS_CORRELATION}, "
-            f"{'no' if ok else 'possible'} cross-scenario twins."
+            f"of draws) — {verdict}."
         )
     clicks = summary.get("clicked_landmarks") or {}
     known = {s: v for s, v in clicks.items() if v is not None}
