@@ -25,8 +25,22 @@ replace it, as it would on a real setup.
 
 Simplifications (stated here and in the README): between two steps the arm is placed at the new
 grasp directly (no approach motion is simulated while the tissue is released); the trajectory
-is shifted to start at the measured tool position (the robot knows where its grasper holds the
-tissue better than a click does; the predicted shape and endpoint offset are kept).
+is shifted to start where the arm's controller holds the tool (the robot knows where its
+grasper holds the tissue better than a click does; the predicted shape and endpoint offset are
+kept).  That is the controller's goal, not the measured tip: under the tissue's load the
+measured tip sits some micrometres off the goal, and a first target at the measured tip made
+the goal jump by that in one 2 ms period, which the wrist sensor read as a force kick of up to
+3 N (the tool's inertia).
+
+The trajectory's settling tail is dropped before execution (:func:`trim_settling_tail`): the
+demonstrations end with the tool held still, and the ProMP's Gaussian basis cannot follow that
+sudden stop, so the predicted mean overshoots by a few tenths of a millimetre and swings back
+over its last phases.  Streamed at the executor's speed, that back-swing is a turn of up to 80°
+within a millimetre: the tool's inertia then read as a force jump of 2-5 N on the wrist sensor
+(a ``force_spike`` fault), and the retraction vector of the continuation (the last two points)
+pointed backwards.  Only the back-swing and the slow end of the mean (slower than
+:data:`TAIL_SPEED_FRACTION` of its peak per phase; together about 0.5 mm before the endpoint)
+are dropped; the executor continues along the retraction vector beyond the end in any case.
 """
 
 from __future__ import annotations
@@ -56,6 +70,57 @@ DEFAULT_STEPS = 6
 #: of a retraction with room to spare, and not more than 2 cm into the liver's side.
 WORKSPACE_BELOW = (0.12, 0.12, 0.02)
 WORKSPACE_ABOVE = (0.12, 0.16, 0.16)
+#: The trajectory's end is cut where the mean moves slower than this fraction of its peak
+#: displacement per phase (see :func:`trim_settling_tail`).
+TAIL_SPEED_FRACTION = 0.25
+
+
+def trim_settling_tail(
+    trajectory: np.ndarray, speed_fraction: float = TAIL_SPEED_FRACTION
+) -> np.ndarray:
+    """The trajectory without its settling tail (see the module docstring).
+
+    Two cuts, the earlier wins: (1) at the first step after the fastest one that points
+    backwards (a negative dot product with the direction of the last step that was still
+    fast), the start of the overshoot's back-swing; (2) trailing steps shorter than
+    ``speed_fraction`` of the longest step are dropped (the slow end, where the direction of
+    a step is the basis functions' ringing rather than the retraction's).
+
+    Parameters
+    ----------
+    trajectory : ndarray, shape (T, 3)
+        Points at equally spaced phases (the ProMP mean).
+    speed_fraction : float
+        Threshold of cut (2), as a fraction of the longest step.
+
+    Returns
+    -------
+    ndarray, shape (K, 3)
+        The first ``K`` points (``2 <= K <= T``); the trajectory itself if it does not move.
+    """
+    points = np.asarray(trajectory, float)
+    if points.ndim != 2 or points.shape[1] != 3 or len(points) < 2:
+        raise InputError(f"trajectory: expected shape (T, 3) with T >= 2, got {points.shape}")
+    deltas = np.diff(points, axis=0)
+    steps = np.linalg.norm(deltas, axis=1)
+    peak_index = int(np.argmax(steps))
+    peak = float(steps[peak_index])
+    if not peak > 0:
+        return points.copy()
+    fast = steps >= speed_fraction * peak
+    # (1) the back-swing: step j goes from point j to j + 1, so the points up to j stay.
+    end = len(points) - 1
+    reference = deltas[peak_index]
+    for j in range(peak_index + 1, len(deltas)):
+        if float(deltas[j] @ reference) < 0.0:
+            end = j
+            break
+        if fast[j]:
+            reference = deltas[j]
+    # (2) the slow end of what is left.
+    kept = np.flatnonzero(fast[:end])
+    end = min(end, int(kept[-1]) + 1) if kept.size else end
+    return points[: max(2, end + 1)].copy()
 
 
 @dataclass(frozen=True, eq=False)
@@ -96,9 +161,10 @@ class Assistance:
         The clicked landmarks (scene frame).
     prediction : Prediction
         DKMP's output for them (scene frame; its mean starts at the clicked grasp).
-    trajectory_scene : ndarray, shape (T, 3)
-        The mean trajectory shifted to start at the tool (scene frame).
-    trajectory_base : ndarray, shape (T, 3)
+    trajectory_scene : ndarray, shape (K, 3)
+        The mean trajectory shifted to start at the tool, its settling tail dropped
+        (:func:`trim_settling_tail`; scene frame).
+    trajectory_base : ndarray, shape (K, 3)
         The same in the robot's base frame: what the executor runs.
     predict_seconds : float
         Wall time of the prediction (features, network, ProMP, envelope check).
@@ -286,9 +352,9 @@ class AssistedSurgery:
         t0 = time.perf_counter()
         prediction = policy.predict(points)
         seconds = time.perf_counter() - t0
-        tool_scene = self.base_from_scene.inverse().apply(self.robot.tool_pose()[0])
+        tool_scene = self.base_from_scene.inverse().apply(self.held_position())
         mean = np.asarray(prediction.mean)
-        trajectory = mean - mean[0] + tool_scene
+        trajectory = trim_settling_tail(mean - mean[0] + tool_scene)
         return Assistance(
             landmarks=points,
             prediction=prediction,
@@ -296,6 +362,11 @@ class AssistedSurgery:
             trajectory_base=self.base_from_scene.apply(trajectory, frame="scene"),
             predict_seconds=seconds,
         )
+
+    def held_position(self) -> np.ndarray:
+        """Where the arm's controller holds the tool now (base frame, (3,)): its goal, which
+        the measured tip follows within micrometres (see the module docstring)."""
+        return self.robot.to_base(self.robot.panda.goal()[0])
 
     def execute(
         self,
