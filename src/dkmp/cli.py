@@ -503,6 +503,8 @@ OTHER_COMMAND_PATHS: dict[str, tuple[dict[str, str], dict[str, str]]] = {
     # Without --out, split replaces DATA.h5 itself (with --force): its own, atomic, business.
     "split": ({"data": "DATA.h5"}, {"out": "--out"}),
     "import-bag": ({"bag": "BAG", "topics": "--topics", "labels": "--labels"}, {"out": "--out"}),
+    # trial checks its --model directories itself (SCENARIO=DIR); teleop appends to its --out.
+    "trial": ({}, {"out": "--out"}),
 }
 #: Seeds of those commands' options, checked against the limit of ``--seed``.
 OTHER_COMMAND_SEEDS = {"seed": "--seed", "split_seed": "--split-seed"}
@@ -725,6 +727,9 @@ def build_parser() -> _Parser:
     from dkmp.data_command import register as register_split
 
     register_split(sub)
+    from dkmp.execution.command import register as register_execution
+
+    register_execution(sub)  # trial, teleop: MuJoCo is imported only when they run
     for p in sub.choices.values():
         _add_debug(p)
         p.epilog = p.epilog or EPILOG

@@ -46,16 +46,18 @@ are dropped; the executor continues along the retraction vector beyond the end i
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from dkmp.errors import InputError
-from dkmp.execution.executor import Executor
+from dkmp.execution.executor import Executor, Guide
 from dkmp.execution.outcome import Outcome
 from dkmp.execution.trigger import Trigger
 from dkmp.frames import RigidTransform
+from dkmp.robot.base import Robot, RobotHealth, WrenchReading
 from dkmp.scenario import SafetyConfig, check_scenario, safety_config
 
 if TYPE_CHECKING:
@@ -210,6 +212,48 @@ def _workspace(base_from_scene: RigidTransform, grasp: np.ndarray) -> dict[str, 
     }
 
 
+class WatchedRobot(Robot):
+    """A robot whose every control period is followed by a call of ``monitor`` (to watch the
+    scene while the executor runs; everything else is the wrapped robot's).
+
+    Parameters
+    ----------
+    robot : Robot
+    monitor : callable
+        Called with no arguments after each :meth:`step`; must not change the scene.
+    """
+
+    def __init__(self, robot: Robot, monitor: Callable[[], None]) -> None:
+        self.robot, self.monitor = robot, monitor
+        self.simulated = robot.simulated
+
+    @property
+    def control_period(self) -> float:
+        return self.robot.control_period
+
+    def time(self) -> float:
+        return self.robot.time()
+
+    def tool_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.robot.tool_pose()
+
+    def wrench(self) -> WrenchReading:
+        return self.robot.wrench()
+
+    def command(self, position: np.ndarray) -> None:
+        self.robot.command(position)
+
+    def step(self) -> None:
+        self.robot.step()
+        self.monitor()
+
+    def hold(self) -> None:
+        self.robot.hold()
+
+    def health(self) -> RobotHealth:
+        return self.robot.health()
+
+
 class AssistedSurgery:
     """One simulated surgery with the Panda retracting (see the module docstring).
 
@@ -228,6 +272,8 @@ class AssistedSurgery:
         Defaults to the scenario's, with a workspace box around the first grasp.
     start_progress : float, optional
         Dissection progress at the start (default: drawn).
+    specimen : str, optional
+        The specimen operated on (default: the drawn surgery's, the scenario's first).
     """
 
     def __init__(
@@ -238,6 +284,7 @@ class AssistedSurgery:
         calibration: RigidTransform | None = None,
         safety: SafetyConfig | None = None,
         start_progress: float | None = None,
+        specimen: str | None = None,
     ) -> None:
         from dataclasses import replace
 
@@ -260,6 +307,10 @@ class AssistedSurgery:
         plan = replace(plan, steps=tuple(step_plans[:steps]))
         if start_progress is not None:
             plan = replace(plan, start_progress=float(start_progress))
+        if specimen is not None:
+            from dkmp.sim.anatomy import get_anatomy
+
+            plan = replace(plan, specimen=get_anatomy(scenario, specimen).name)
         self.plan, self.scenario, self.seed = plan, scenario, seed
         self.click_scale = get_profile(plan.operator).click_scale
         base = [seed, scenario_salt(scenario, ASSIST_STREAM), 1]
@@ -374,11 +425,15 @@ class AssistedSurgery:
         trigger: Trigger,
         allow_ood: bool = False,
         confirm_timeout: float | None = None,
+        monitor: Callable[[], None] | None = None,
     ) -> Outcome:
         """Run ``assistance`` on the Panda once ``trigger`` confirms (see
         :class:`dkmp.execution.executor.Executor`).  A scene outside the model's training
-        envelope is refused (nothing moves) unless ``allow_ood``."""
-        executor = Executor(self.robot, self.safety, trigger, confirm_timeout)
+        envelope is refused (nothing moves) unless ``allow_ood``.  ``monitor`` is called after
+        every control period of the motion (to watch the scene meanwhile; it must not change
+        it)."""
+        robot = self.robot if monitor is None else WatchedRobot(self.robot, monitor)
+        executor = Executor(robot, self.safety, trigger, confirm_timeout)
         self._retraction_start = self.scene.grasper_position()
         if not assistance.in_distribution and not allow_ood:
             return executor.refuse(
@@ -388,21 +443,37 @@ class AssistedSurgery:
             )
         return executor.execute(assistance.trajectory_base)
 
+    def run_guide(
+        self, guide: Guide, trigger: Trigger, monitor: Callable[[], None] | None = None
+    ) -> Outcome:
+        """Stream ``guide`` (a teleoperator's, say) on the Panda under the scenario's safety
+        configuration (:meth:`dkmp.execution.executor.Executor.run`); the retraction then
+        counts as this step's for :meth:`next_step`."""
+        robot = self.robot if monitor is None else WatchedRobot(self.robot, monitor)
+        self._retraction_start = self.scene.grasper_position()
+        return Executor(robot, self.safety, trigger).run(guide)
+
     def to_scene(self, points: np.ndarray) -> np.ndarray:
         """Base-frame points (..., 3) in the scene frame."""
         return self.base_from_scene.inverse().apply(points, frame="base")
 
-    def cut(self) -> dict[str, Any]:
-        """The surgeon cuts at the next dissection point while the tissue is held; returns the
-        force before and after (N) and the released attachment vertices."""
+    def cut(self, s: float | None = None) -> dict[str, Any]:
+        """The surgeon cuts at ``s`` (0..1 along the line; default the next dissection point)
+        while the tissue is held; returns the force before and after (N), the released
+        attachment vertices, the progress after it and the simulation time of the cut (s)."""
+        from dkmp._validate import check_real
         from dkmp.sim.surgery import CUT_HOLD_TIME
 
+        where = None if s is None else check_real("s", s, 0.0, 1.0)
         step = self.plan.steps[min(self.step, self.steps_planned - 1)]
         before = float(np.linalg.norm(self.scene.tissue_force()))
-        released = self.scene.cut(half_width=step.cut_half_width)
+        at = self.scene.time
+        released = self.scene.cut(where, half_width=step.cut_half_width)
         self.scene.settle(CUT_HOLD_TIME)
         after = float(np.linalg.norm(self.scene.tissue_force()))
         return {
+            "time_s": at,
+            "s": float(self.scene.next_s if where is None else where),
             "force_before_cut_N": before,
             "force_after_cut_N": after,
             "cut_vertices": [int(v) for v in released],

@@ -294,6 +294,28 @@ class Scene:
         g1, g2 = self.data.contact.geom1[:n], self.data.contact.geom2[:n]
         return int((self._organ_geom[g1] | self._organ_geom[g2]).sum())
 
+    def attachment_forces(self) -> np.ndarray:
+        """Force (N) each wall vertex's attachment to the liver bed carries now, shape (V, 3).
+
+        The constraint forces of the last physics step (the connective tissue's tension at that
+        vertex); zero rows for vertices that are not attached (cut, or never attached).  Only
+        read, never changes the simulation.
+        """
+        mujoco = _mujoco.load()
+        d = self.data
+        out = np.zeros((len(self._attach_eq), 3))
+        n = d.nefc
+        if n == 0:
+            return out
+        rows = np.flatnonzero(d.efc_type[:n] == mujoco.mjtConstraint.mjCNSTR_EQUALITY)
+        lookup = np.full(self.model.neq, -1, dtype=int)
+        lookup[self._attach_eq] = np.arange(len(self._attach_eq))
+        vertex = lookup[d.efc_id[rows]]
+        rows, vertex = rows[vertex >= 0], vertex[vertex >= 0]
+        # A connect constraint is three consecutive rows (x, y, z).
+        out[vertex[::3]] = d.efc_force[rows].reshape(-1, 3)
+        return out
+
     # -- the wall ------------------------------------------------------------------------------
 
     def vertex_positions(self) -> np.ndarray:

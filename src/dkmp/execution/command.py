@@ -1,0 +1,229 @@
+"""``dkmp trial`` (simulated surgeries with the robotic assistance) and ``dkmp teleop``
+(teleoperated recording of demonstrations on the simulated Panda).
+
+Register with :func:`register` on an argparse subparsers object.  MuJoCo, torch and matplotlib
+are imported only when a command runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+from dkmp.errors import InputError
+
+#: ``--scenario`` choices of ``dkmp trial``: one scenario or both (the default).
+TRIAL_SCENARIOS = ("phantom", "ex-vivo", "both")
+
+
+def _cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+def _bounded(low: int, high: int):
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+        if not low <= value <= high:
+            raise argparse.ArgumentTypeError(f"expected a number from {low} to {high}, got {text}")
+        return value
+
+    parse.__name__ = "whole number"
+    return parse
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``trial`` and ``teleop`` subcommands to ``subparsers``."""
+    from dkmp.execution.trial import SurgeonConfig
+
+    cores = _cores()
+    p = subparsers.add_parser(
+        "trial",
+        help="simulated surgeries with the robotic assistance (the paper's Sec. IV.B)",
+        description="Run simulated surgeries: in each, the simulated surgeon dissects a "
+        "gallbladder from fully attached to separated while DKMP predicts and the simulated "
+        "Panda executes every retraction under the scenario's force limit; each retraction is "
+        "rated by a stated rule (direction, tension at the next dissection point, force limit, "
+        "no penetration of the liver). Writes DIR/report.md, DIR/trial.json, the figures and "
+        "every outcome record. Without --model the default model of the scenario is used "
+        "(dkmp.default_model: trained once on the simulated paper-size dataset and cached).",
+    )
+    p.add_argument(
+        "--model",
+        action="append",
+        default=None,
+        metavar="[SCENARIO=]DIR",
+        help="model directory; SCENARIO=DIR gives one scenario's model (repeat for both); a "
+        "bare DIR is used for every scenario run (default: the default models)",
+    )
+    p.add_argument(
+        "--scenario",
+        choices=TRIAL_SCENARIOS,
+        default="both",
+        help="phantom, ex-vivo, or both (default: both, one after the other in the report)",
+    )
+    p.add_argument(
+        "--surgeries",
+        type=_bounded(1, 100),
+        default=5,
+        help="surgeries per scenario, 1..100 (default 5, as in the paper)",
+    )
+    p.add_argument(
+        "--max-retractions",
+        type=_bounded(1, 200),
+        default=SurgeonConfig().max_retractions,
+        help="retractions at most per surgery, 1..200 (default "
+        f"{SurgeonConfig().max_retractions}; a gallbladder not separated by then is reported)",
+    )
+    p.add_argument(
+        "--allow-ood",
+        action="store_true",
+        help="execute predictions for scenes outside the model's training envelope (else they "
+        "are refused after the surgeon's re-clicks, and count as failed retractions)",
+    )
+    p.add_argument("--seed", type=_bounded(0, 2**32 - 1), default=0, help="seed (default 0)")
+    p.add_argument(
+        "--out", type=Path, default=Path("runs/trial"), help="output directory (runs/trial)"
+    )
+    p.add_argument(
+        "--workers",
+        type=_bounded(1, cores),
+        default=min(2, cores),
+        help=f"surgeries simulated side by side, 1..{cores} (default {min(2, cores)}); the "
+        "results do not depend on it",
+    )
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.add_argument(
+        "--force", action="store_true", help="replace an existing --out (only what dkmp wrote)"
+    )
+    p.set_defaults(func=run_trial_command)
+
+
+def _say(text: str) -> None:
+    print(f"dkmp trial: {text}", file=sys.stderr, flush=True)
+
+
+def parse_models(values: list[str] | None, scenarios: tuple[str, ...]) -> dict[str, Path | None]:
+    """``--model`` values → scenario → directory (``None``: the default model).
+
+    Raises
+    ------
+    InputError
+        A scenario named twice or not run, two bare directories, or a bare directory beside
+        scenario ones.
+    """
+    from dkmp.scenario import SCENARIOS
+
+    chosen: dict[str, Path | None] = {s: None for s in scenarios}
+    bare: list[Path] = []
+    named: set[str] = set()
+    for value in values or []:
+        head, sep, tail = value.partition("=")
+        if sep and head in SCENARIOS:
+            if head in named:
+                raise InputError(f"--model: {head} is given twice")
+            if head not in scenarios:
+                raise InputError(
+                    f"--model {value}: the trial does not run {head} (--scenario "
+                    f"{'/'.join(scenarios)})"
+                )
+            named.add(head)
+            chosen[head] = Path(tail)
+        else:
+            bare.append(Path(value))
+    if len(bare) > 1:
+        raise InputError(
+            "--model: expected one bare model directory, or SCENARIO=DIR per scenario; got "
+            f"{len(bare)} bare directories"
+        )
+    if bare and named:
+        raise InputError("--model: give either one bare directory or SCENARIO=DIR, not both")
+    if bare:
+        chosen = {s: bare[0] for s in scenarios}
+    return chosen
+
+
+def run_trial_command(args: argparse.Namespace) -> int:
+    """Run ``dkmp trial``; returns the exit status (0). Raises DkmpError on bad input."""
+    from dataclasses import replace
+
+    from dkmp._io import Output, atomic_directory, check_outputs, require_input
+    from dkmp.execution.trial import SurgeonConfig, TrialConfig, run_trial
+    from dkmp.execution.trial_report import write_report
+    from dkmp.scenario import SCENARIOS
+
+    scenarios = SCENARIOS if args.scenario == "both" else (args.scenario,)
+    models = parse_models(args.model, scenarios)
+    inputs = {}
+    for scenario, path in models.items():
+        if path is not None:
+            require_input("--model", path, "directory")
+            if not (path / "model.json").is_file():
+                raise InputError(f"--model {path}: holds no model.json (not a DKMP model)")
+            inputs[f"--model ({scenario})"] = path
+    check_outputs([Output("--out", args.out, directory=True)], inputs, args.force)
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    say = (lambda text: None) if args.quiet else _say
+    resolved: dict[str, str] = {}
+    for scenario, path in models.items():
+        if path is None:
+            from dkmp.default_model import default_model, default_model_path
+
+            default_model(scenario, say=say)  # made (and cached) on the first call
+            path = default_model_path(scenario)
+        resolved[scenario] = str(path)
+    config = TrialConfig(
+        surgeries=args.surgeries,
+        seed=args.seed,
+        surgeon=replace(SurgeonConfig(), max_retractions=args.max_retractions),
+        allow_ood=args.allow_ood,
+    )
+    counts = {s: 0 for s in scenarios}
+
+    def progress(event: dict) -> None:
+        counts[event["scenario"]] += 1
+        verdict = "successful" if event["success"] else "failed"
+        say(
+            f"{event['scenario']} surgery {event['surgery'] + 1}/{args.surgeries}, retraction "
+            f"{event['retraction'] + 1}: next point {event['next_class']} → "
+            f"{event['stop_reason']}, {verdict} (dissected {100 * event['progress']:.0f} %)"
+        )
+
+    def done(surgery: dict) -> None:
+        ok = sum(r["rating"]["success"] for r in surgery["retractions"])
+        end = "separated" if surgery["separated"] else f"{100 * surgery['final_progress']:.0f} %"
+        say(
+            f"{surgery['scenario']} surgery {surgery['surgery'] + 1} done: "
+            f"{ok}/{len(surgery['retractions'])} successful, {end}, "
+            f"{surgery['wall_seconds']:.0f} s"
+            + (f" ({surgery['error']})" if surgery["error"] else "")
+        )
+
+    say(
+        f"{args.surgeries} surgeries per scenario ({', '.join(scenarios)}), seed {args.seed}, "
+        f"{args.workers} worker(s)"
+    )
+    t0 = time.perf_counter()
+    results = run_trial(resolved, config, workers=args.workers, progress=progress, on_surgery=done)
+    wall = time.perf_counter() - t0
+    command = "dkmp trial " + " ".join(sys.argv[2:]) if sys.argv[1:2] == ["trial"] else "dkmp trial"
+    with atomic_directory(args.out, force=args.force) as tmp:
+        summaries = write_report(tmp, results, config, resolved, wall, command, args.workers)
+    for scenario, s in summaries.items():
+        rate = "–" if s["success_rate"] is None else f"{100 * s['success_rate']:.0f} %"
+        paper = s["paper"]
+        print(
+            f"{scenario}: {s['successful']}/{s['retractions']} successful retractions ({rate}, "
+            f"95 % CI {100 * s['wilson_95'][0]:.0f}–{100 * s['wilson_95'][1]:.0f} %) in "
+            f"{s['surgeries']} surgeries; paper {paper['successful']}/{paper['retractions']}"
+        )
+    print(f"report → {args.out / 'report.md'} ({wall / 60:.1f} min)")
+    return 0

@@ -1,0 +1,110 @@
+"""Simulated surgeries with the robotic assistance: the tension measurement at the next
+dissection point on a real scene, and a short surgery through ``dkmp trial`` whose report has
+every part."""
+
+from __future__ import annotations
+
+import gzip
+import json
+
+import numpy as np
+import pytest
+
+import dkmp.sim  # noqa: F401
+
+pytest.importorskip("mujoco")
+
+from dkmp.cli import main  # noqa: E402
+from dkmp.execution.rating import PARTS, tension_along_line, tension_at  # noqa: E402
+from dkmp.policy import DKMPPolicy  # noqa: E402
+from dkmp.sim.scene import SceneSpec, build_scene  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def small_model(phantom, fast_config, tmp_path_factory):
+    """DKMP trained on the sim tests' 12 phantom demonstrations (seconds)."""
+    policy = DKMPPolicy(fast_config).fit(phantom.subset("train"), phantom.subset("val"))
+    path = tmp_path_factory.mktemp("trial") / "model"
+    policy.save(path)
+    return path
+
+
+def test_tension_reaches_the_side_the_retraction_pulls_towards():
+    scene = build_scene(SceneSpec("phantom", "phantom-1", progress=0.3, grasp_u=0.0))
+    try:
+        arc, rest = tension_along_line(scene)
+        assert arc[0] == 0.0 and arc[-1] == pytest.approx(1.0)
+        assert rest.max() < 0.05  # at rest the connective tissue carries little
+        forces = np.linalg.norm(scene.attachment_forces(), axis=1)
+        assert np.all(forces[~scene.attachment.attached()] == 0.0)
+        start = scene.snapshot()
+        grasp = scene.grasper_position()
+        ends = {}
+        for sign in (1.0, -1.0):
+            scene.restore(start)
+            scene.move_grasper(grasp + np.array([sign * 0.02, 0.02, 0.02]), 1.2)
+            ends[sign] = (tension_at(scene, 0.05), tension_at(scene, 0.95))
+        # A pull to the right (+x) tensions the left end of the line, and vice versa.
+        assert ends[1.0][0] > 2.0 * ends[1.0][1]
+        assert ends[-1.0][1] > 2.0 * ends[-1.0][0]
+        assert min(ends[1.0][0], ends[-1.0][1]) > 0.1
+    finally:
+        scene.close()
+
+
+def test_short_surgery_report_has_every_part(small_model, tmp_path):
+    out = tmp_path / "trial"
+    args = [
+        "trial",
+        "--model",
+        str(small_model),
+        "--scenario",
+        "phantom",
+        "--surgeries",
+        "1",
+        "--max-retractions",
+        "2",
+        "--workers",
+        "1",
+        "--allow-ood",  # twelve demonstrations make a narrow envelope
+        "--quiet",
+        "--out",
+        str(out),
+    ]
+    assert main(args) == 0
+    report = (out / "report.md").read_text()
+    for heading in (
+        "## Results beside the paper's",
+        "## Prediction time",
+        "## How the retractions ended",
+        "## The rating",
+        "## Surgeries",
+        "## Figures",
+        "## Every retraction",
+    ):
+        assert heading in report
+    assert "35 (6 / 17 / 12), 32, 91 %" in report  # the paper's phantom surgeries beside ours
+    for name in ("fig5-phantom.png", "timeline-phantom.png"):
+        assert (out / "figures" / name).stat().st_size > 10_000
+    trial = json.loads((out / "trial.json").read_text())
+    summary = trial["summary"]["phantom"]
+    assert summary["surgeries"] == 1
+    retractions = trial["surgeries"]["phantom"][0]["retractions"]
+    assert summary["retractions"] == len(retractions) == 2
+    lo, hi = summary["wilson_95"]
+    assert 0.0 <= lo <= (summary["successful"] / 2) <= hi <= 1.0
+    for r in retractions:
+        assert set(r["rating"]["parts"]) == set(PARTS)
+        assert r["cuts"] and r["cuts"][0]["cut_vertices"]
+        assert r["predict_ms"] > 0
+        assert len(r["executed_scene"]) > 2
+        outcome = json.loads(gzip.decompress((out / r["outcome_file"]).read_bytes()))
+        assert outcome["format"] == "dkmp-outcome"
+        assert outcome["stop_reason"] == r["stop_reason"]
+        assert len(outcome["forces"]) > len(r["executed_scene"])
+    assert sum(summary["stop_reasons"].values()) == 2
+    # The dissection advanced in one continuous simulation.
+    progress = [r["progress_after"] for r in retractions]
+    assert 0 < progress[0] < progress[1]
+    # An existing report is not replaced without --force.
+    assert main(args) == 1
