@@ -628,6 +628,23 @@ def _write_bytes(path: Path, data: memoryview) -> None:
         os.fsync(fh.fileno())
 
 
+def write_demo_group(
+    g: h5py.Group, demo: Demonstration, arrays: dict[str, np.ndarray | None]
+) -> None:
+    """Store one demonstration in the (new, empty) group ``g``: its attributes and one dataset
+    per field, from ``arrays`` as :func:`~dkmp.data.record.validated_arrays` returns them."""
+    g.attrs["next_class"] = demo.next_class
+    g.attrs["scenario"] = demo.scenario
+    g.attrs["specimen"] = demo.specimen
+    g.attrs["extra"] = json.dumps(demo.extra)
+    for fld in FIELDS:
+        arr = arrays[fld.name]
+        if arr is None:
+            continue
+        options = {"compression": "gzip", "shuffle": True} if fld.compress else {}
+        g.create_dataset(fld.name, data=arr.astype(fld.dtype, copy=False), **options)
+
+
 def _file_image(
     path: Path,
     demos: list[Demonstration],
@@ -648,17 +665,7 @@ def _file_image(
             f.attrs["metadata"] = metadata
             group = f.create_group("demos")
             for i, (demo, arrs) in enumerate(zip(demos, arrays)):
-                g = group.create_group(f"{i:06d}")
-                g.attrs["next_class"] = demo.next_class
-                g.attrs["scenario"] = demo.scenario
-                g.attrs["specimen"] = demo.specimen
-                g.attrs["extra"] = json.dumps(demo.extra)
-                for fld in FIELDS:
-                    arr = arrs[fld.name]
-                    if arr is None:
-                        continue
-                    options = {"compression": "gzip", "shuffle": True} if fld.compress else {}
-                    g.create_dataset(fld.name, data=arr.astype(fld.dtype, copy=False), **options)
+                write_demo_group(group.create_group(f"{i:06d}"), demo, arrs)
             if splits is not None:
                 s = f.create_group("splits")
                 s.attrs["seed"] = -1 if seed is None else int(seed)

@@ -106,6 +106,55 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.set_defaults(func=run_trial_command)
 
+    p = subparsers.add_parser(
+        "teleop",
+        help="record demonstrations by driving the simulated Panda (keyboard or script)",
+        description="Drive the simulated Panda that holds the gallbladder in a simulated "
+        "surgery and record each retraction as a demonstration (with the image and point cloud "
+        "at its start and the clicked landmarks) appended to FILE.h5, one atomic commit per "
+        "demonstration (an interrupted session loses at most the current one). The file is "
+        "created if missing; train on it after 'dkmp split'. Keys: see --keys.",
+    )
+    p.add_argument("--scenario", choices=("phantom", "ex-vivo"), required=True)
+    p.add_argument(
+        "--out", type=Path, required=True, metavar="FILE.h5", help="dataset file to append to"
+    )
+    p.add_argument(
+        "--script",
+        type=Path,
+        default=None,
+        help="read the actions from a file, one per line ('start', 'up', 'wait 1.5', 'end', "
+        "...; see --keys) instead of the keyboard",
+    )
+    p.add_argument(
+        "--view",
+        choices=("auto", "window", "png", "text"),
+        default="auto",
+        help="window: a MuJoCo viewer (needs a display); png: the camera's view as "
+        "--view-dir/view.png every half second of simulation, with a status line; text: the "
+        "status line only; auto (default): window if a display exists, else png",
+    )
+    p.add_argument(
+        "--view-dir",
+        type=Path,
+        default=None,
+        help="directory of the png view (default: beside --out, FILE-view/)",
+    )
+    p.add_argument(
+        "--speed-step",
+        type=float,
+        default=5.0,
+        help="velocity change per motion key, mm/s (default 5; at most 50)",
+    )
+    p.add_argument(
+        "--drop-split",
+        action="store_true",
+        help="append to a file that stores a train/val/test split, removing the split",
+    )
+    p.add_argument("--seed", type=_bounded(0, 2**32 - 1), default=0, help="seed (default 0)")
+    p.add_argument("--keys", action="store_true", help="list the keys and actions, then exit")
+    p.set_defaults(func=run_teleop_command)
+
 
 def _say(text: str) -> None:
     print(f"dkmp trial: {text}", file=sys.stderr, flush=True)
@@ -226,4 +275,64 @@ def run_trial_command(args: argparse.Namespace) -> int:
             f"{s['surgeries']} surgeries; paper {paper['successful']}/{paper['retractions']}"
         )
     print(f"report → {args.out / 'report.md'} ({wall / 60:.1f} min)")
+    return 0
+
+
+def run_teleop_command(args: argparse.Namespace) -> int:
+    """Run ``dkmp teleop``; returns the exit status (0). Raises DkmpError on bad input."""
+    from dkmp.execution import teleop
+
+    if args.keys:
+        print("keys: " + teleop.key_help())
+        print("actions: " + "; ".join(f"{k}: {v}" for k, v in teleop.ACTIONS.items()))
+        return 0
+    out = args.out
+    if out.is_dir():
+        raise InputError(f"--out {out}: is a directory; expected a dataset file (.h5)")
+    if not out.absolute().parent.is_dir():
+        raise InputError(f"--out {out}: its directory does not exist")
+    if not 0 < args.speed_step <= 50:
+        raise InputError(f"--speed-step: expected 0 < mm/s <= 50, got {args.speed_step}")
+    if args.script is not None:
+        from dkmp._io import require_input
+
+        require_input("--script", args.script, "readable")
+        source = teleop.ScriptInput(teleop.commands_from_file(args.script))
+    else:
+        source = None  # the keyboard, opened last (it changes the terminal's mode)
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    view_kind = args.view
+    if view_kind == "auto":
+        has_display = bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+        view_kind = "window" if has_display else "png"
+    if view_kind == "window":
+        view = teleop.window_view()
+    elif view_kind == "png":
+        folder = args.view_dir or out.absolute().parent / f"{out.stem}-view"
+        view = teleop.png_view(folder)
+        print(f"dkmp teleop: the camera's view is in {folder / 'view.png'}", file=sys.stderr)
+    else:
+        view = teleop.text_view()
+    if source is None:
+        source = teleop.KeyboardInput()
+        print("dkmp teleop: " + teleop.key_help(), file=sys.stderr)
+    try:
+        session = teleop.TeleopSession(
+            args.scenario,
+            out,
+            source,
+            seed=args.seed,
+            view=view,
+            speed_step=args.speed_step / 1000.0,
+            drop_split=args.drop_split,
+        )
+        saved = session.run()
+    finally:
+        close = getattr(source, "close", None)
+        if close is not None:
+            close()
+    print(
+        f"recorded {len(saved)} demonstrations ({session.discarded} discarded) → {out} "
+        f"({len(session.writer)} in the file)"
+    )
     return 0
