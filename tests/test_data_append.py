@@ -152,7 +152,7 @@ def _record_and_kill(path, commits: int, pause: float, extra_delay: float) -> in
 def test_a_killed_recording_loses_at_most_the_current_demonstration(demos, tmp_path):
     path = tmp_path / "rec.h5"
     # Killed between two demonstrations (during the pause after a commit).
-    done = _record_and_kill(path, 3, pause=2.0, extra_delay=0.2)
+    done = _record_and_kill(path, 3, pause=1.0, extra_delay=0.2)
     back = read_dataset(path)
     assert len(back) == done == 3
     assert all(_same(a, b) for a, b in zip(back.demos, demos))

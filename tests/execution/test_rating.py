@@ -203,3 +203,23 @@ def test_models_from_the_command_line():
         parse_models(["a", "b"], both)
     with pytest.raises(InputError, match="not both"):
         parse_models(["a", "phantom=b"], both)
+
+
+def test_command_line_errors_are_one_line(tmp_path, capsys):
+    from dkmp.cli import main
+
+    assert main(["trial", "--model", str(tmp_path / "none"), "--out", str(tmp_path / "t")]) == 1
+    assert "--model" in capsys.readouterr().err
+    (tmp_path / "m").mkdir()
+    assert main(["trial", "--model", str(tmp_path / "m"), "--out", str(tmp_path / "t")]) == 1
+    assert "model.json" in capsys.readouterr().err
+    assert main(["teleop", "--out", str(tmp_path / "r.h5")]) == 1
+    assert "--scenario: required" in capsys.readouterr().err
+    script = tmp_path / "s.txt"
+    script.write_text("start\nfly\n")
+    args = ["teleop", "--scenario", "phantom", "--out", str(tmp_path / "r.h5")]
+    assert main([*args, "--script", str(script)]) == 1
+    assert "line 2: unknown action 'fly'" in capsys.readouterr().err
+    assert not (tmp_path / "r.h5").exists()
+    assert main(["teleop", "--keys"]) == 0
+    assert "Enter: end" in capsys.readouterr().out

@@ -115,9 +115,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "demonstration (an interrupted session loses at most the current one). The file is "
         "created if missing; train on it after 'dkmp split'. Keys: see --keys.",
     )
-    p.add_argument("--scenario", choices=("phantom", "ex-vivo"), required=True)
+    p.add_argument("--scenario", choices=("phantom", "ex-vivo"), help="required")
     p.add_argument(
-        "--out", type=Path, required=True, metavar="FILE.h5", help="dataset file to append to"
+        "--out", type=Path, metavar="FILE.h5", help="dataset file to append to (required)"
     )
     p.add_argument(
         "--script",
@@ -286,6 +286,9 @@ def run_teleop_command(args: argparse.Namespace) -> int:
         print("keys: " + teleop.key_help())
         print("actions: " + "; ".join(f"{k}: {v}" for k, v in teleop.ACTIONS.items()))
         return 0
+    for option, value in (("--scenario", args.scenario), ("--out", args.out)):
+        if value is None:
+            raise InputError(f"{option}: required (see dkmp teleop --help)")
     out = args.out
     if out.is_dir():
         raise InputError(f"--out {out}: is a directory; expected a dataset file (.h5)")
@@ -293,30 +296,30 @@ def run_teleop_command(args: argparse.Namespace) -> int:
         raise InputError(f"--out {out}: its directory does not exist")
     if not 0 < args.speed_step <= 50:
         raise InputError(f"--speed-step: expected 0 < mm/s <= 50, got {args.speed_step}")
+    script = None
     if args.script is not None:
         from dkmp._io import require_input
 
         require_input("--script", args.script, "readable")
-        source = teleop.ScriptInput(teleop.commands_from_file(args.script))
-    else:
-        source = None  # the keyboard, opened last (it changes the terminal's mode)
-    os.environ.setdefault("MUJOCO_GL", "egl")
+        script = teleop.commands_from_file(args.script)
     view_kind = args.view
     if view_kind == "auto":
         has_display = bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
         view_kind = "window" if has_display else "png"
-    if view_kind == "window":
-        view = teleop.window_view()
-    elif view_kind == "png":
-        folder = args.view_dir or out.absolute().parent / f"{out.stem}-view"
-        view = teleop.png_view(folder)
-        print(f"dkmp teleop: the camera's view is in {folder / 'view.png'}", file=sys.stderr)
-    else:
-        view = teleop.text_view()
-    if source is None:
-        source = teleop.KeyboardInput()
-        print("dkmp teleop: " + teleop.key_help(), file=sys.stderr)
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    # The keyboard first (it fails without a terminal), put back whatever happens next.
+    source = teleop.ScriptInput(script) if script is not None else teleop.KeyboardInput()
     try:
+        if view_kind == "window":
+            view = teleop.window_view()
+        elif view_kind == "png":
+            folder = args.view_dir or out.absolute().parent / f"{out.stem}-view"
+            view = teleop.png_view(folder)
+            print(f"dkmp teleop: the camera's view is in {folder / 'view.png'}", file=sys.stderr)
+        else:
+            view = teleop.text_view()
+        if source.interactive:
+            print("dkmp teleop: " + teleop.key_help(), file=sys.stderr)
         session = teleop.TeleopSession(
             args.scenario,
             out,

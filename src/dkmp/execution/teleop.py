@@ -191,9 +191,7 @@ class KeyboardInput:
 
         self.stream = stream or sys.stdin
         if not self.stream.isatty():
-            raise InputError(
-                "--input keyboard: standard input is not a terminal; give --script FILE"
-            )
+            raise InputError("keyboard input: standard input is not a terminal; give --script FILE")
         self.fd = self.stream.fileno()
         self._saved = termios.tcgetattr(self.fd)
         tty.setcbreak(self.fd)
