@@ -32,6 +32,7 @@ tissue better than a click does; the predicted shape and endpoint offset are kep
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -42,6 +43,7 @@ from dkmp.execution.executor import Executor
 from dkmp.execution.outcome import Outcome
 from dkmp.execution.trigger import Trigger
 from dkmp.frames import RigidTransform
+from dkmp.robot.watched import WatchedRobot
 from dkmp.scenario import SafetyConfig, check_scenario, safety_config
 
 if TYPE_CHECKING:
@@ -303,11 +305,15 @@ class AssistedSurgery:
         trigger: Trigger,
         allow_ood: bool = False,
         confirm_timeout: float | None = None,
+        watch: Callable[[], None] | None = None,
     ) -> Outcome:
         """Run ``assistance`` on the Panda once ``trigger`` confirms (see
         :class:`dkmp.execution.executor.Executor`).  A scene outside the model's training
-        envelope is refused (nothing moves) unless ``allow_ood``."""
-        executor = Executor(self.robot, self.safety, trigger, confirm_timeout)
+        envelope is refused (nothing moves) unless ``allow_ood``.  ``watch`` (optional) is
+        called after every control period, in this thread, when the scene may be read (a
+        live view; :class:`dkmp.robot.watched.WatchedRobot`)."""
+        robot = self.robot if watch is None else WatchedRobot(self.robot, watch)
+        executor = Executor(robot, self.safety, trigger, confirm_timeout)
         self._retraction_start = self.scene.grasper_position()
         if not assistance.in_distribution and not allow_ood:
             return executor.refuse(
