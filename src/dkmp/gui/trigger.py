@@ -1,0 +1,98 @@
+"""The confirm of the surgeon's screen: a button on the page, held by one browser tab.
+
+:class:`GuiTrigger` is the GUI button of :mod:`dkmp.execution.trigger`: the executor arms it
+when a prediction is ready, **Confirm** confirms, **Stop** stops.  It belongs to the tab that
+controls the surgery: a press from another tab is refused, and when the controlling tab goes
+away (closed, reloaded, network lost) the trigger stops — a retraction in motion ends at once
+with ``operator_stop`` in a safe hold (the robot keeps its position and the tissue its
+tension), one that waits for its confirm ends with ``not_confirmed`` and nothing moves.  A page
+cannot be held down like a pedal, so this is the toggle kind of confirm, with the tab's
+connection as its dead-man switch.
+
+One trigger serves one plan: once stopped it stays stopped, even when the executor arms it
+afterwards (a plan withdrawn before the executor got to it must never wait for a confirm).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from dkmp.errors import InputError
+from dkmp.execution.trigger import Trigger, TriggerState
+
+
+class GuiTrigger(Trigger):
+    """Confirm and stop buttons of one controlling browser tab.
+
+    Parameters
+    ----------
+    owner : int
+        Id of the tab (viser client) that controls; only it can confirm.
+    on_change : callable, optional
+        Called with the new :class:`TriggerState` after every change (arming included), in the
+        thread that made it: the page enables and disables its buttons from it.
+    """
+
+    how_to_confirm = "press Confirm on the surgeon's screen"
+
+    def __init__(self, owner: int, on_change: Callable[[TriggerState], None] | None = None) -> None:
+        super().__init__()
+        self.owner = int(owner)
+        self.stop_cause: str | None = None
+        self._was_armed = False
+        self._on_change = on_change
+
+    def _notify_change(self) -> None:
+        if self._on_change is not None:
+            self._on_change(self.state())
+
+    def arm(self) -> None:
+        """Wait for the confirm — unless this trigger was stopped already (then it stays so)."""
+        with self._changed:
+            if self.stop_cause is None:
+                self._state = TriggerState.WAITING
+                self._was_armed = True
+            self._changed.notify_all()
+        self._notify_change()
+
+    def _set(self, state: TriggerState) -> None:
+        super()._set(state)
+        self._notify_change()
+
+    @property
+    def armed(self) -> bool:
+        """Waiting for the confirm (the executor armed it and nothing moved yet)."""
+        with self._changed:
+            return self._was_armed and self._state is TriggerState.WAITING
+
+    def confirm(self, client: int) -> None:
+        """The Confirm button of tab ``client``.
+
+        Raises
+        ------
+        InputError
+            ``client`` does not control the surgery, or the trigger is not armed (a confirm
+            before the executor arms it would not count).
+        """
+        if int(client) != self.owner:
+            raise InputError(
+                f"confirm: tab {client} is watching; only the controlling tab {self.owner} "
+                "can confirm"
+            )
+        if not self.armed:
+            raise InputError(f"confirm: the robot is not armed (trigger {self.state().value})")
+        self._set(TriggerState.CONFIRMED)
+
+    def stop(self, cause: str = "the Stop button") -> None:
+        """Stop (any tab may stop: stopping is always safe)."""
+        with self._changed:
+            if self.stop_cause is None:
+                self.stop_cause = cause
+        self._set(TriggerState.STOPPED)
+
+    def client_gone(self, client: int) -> bool:
+        """Tab ``client`` disconnected: stops if it was the owner; True when it stopped."""
+        if int(client) != self.owner:
+            return False
+        self.stop(f"the controlling tab {client} disconnected")
+        return True

@@ -1,0 +1,164 @@
+"""The guided landmark sequence (re-pick, move, undo, reset, time) and the page's trigger."""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+import pytest
+from execution.fake_robot import FakeTissueRobot, straight_trajectory
+
+from dkmp.errors import InputError
+from dkmp.execution.executor import Executor
+from dkmp.execution.trigger import TriggerState
+from dkmp.gui.state import LANDMARK_HINTS, LANDMARK_TITLES, LandmarkSet
+from dkmp.gui.trigger import GuiTrigger
+from dkmp.landmarks import LANDMARK_DESCRIPTIONS, LANDMARK_NAMES
+from dkmp.robot.watched import WatchedRobot
+from dkmp.scenario import safety_config
+
+
+class Clock:
+    def __init__(self) -> None:
+        self.t = 100.0
+
+    def __call__(self) -> float:
+        self.t += 1.5
+        return self.t
+
+
+def _points(k: int) -> np.ndarray:
+    return np.array([0.01 * k, 0.02, 0.0])
+
+
+def test_the_sequence_is_guided_in_order_and_timed():
+    marks = LandmarkSet(clock=Clock())
+    assert marks.active == "start" and marks.picking_seconds is None and not marks.can_undo
+    for k, name in enumerate(LANDMARK_NAMES):
+        assert marks.active == name
+        assert marks.place(_points(k)) == name
+    assert marks.complete and marks.active is None and marks.clicks == 5
+    assert np.allclose(marks.as_array(), np.stack([_points(k) for k in range(5)]))
+    assert marks.picking_seconds == pytest.approx(4 * 1.5)  # first to last of five clicks
+    with pytest.raises(InputError, match="all five are set"):
+        marks.place(_points(9))
+
+
+def test_repick_move_undo_and_reset():
+    marks = LandmarkSet(clock=Clock())
+    for k in range(5):
+        marks.place(_points(k))
+    marks.select("right")
+    marks.place(_points(7))
+    assert np.allclose(marks.get("right"), _points(7)) and marks.active is None
+    marks.move("next", [0.5, 0.5, 0.5])
+    assert np.allclose(marks.get("next"), [0.5, 0.5, 0.5])
+    assert marks.undo() == "next" and np.allclose(marks.get("next"), _points(3))
+    assert marks.undo() == "right" and np.allclose(marks.get("right"), _points(2))
+    # Undo the grasp's first placement: it is unset and the next click sets it again.
+    assert marks.undo() == "grasp" and marks.get("grasp") is None and marks.active == "grasp"
+    assert marks.missing == ["grasp"]
+    with pytest.raises(InputError, match="not set yet: grasp"):
+        marks.as_array()
+    marks.reset()
+    assert marks.missing == list(LANDMARK_NAMES) and marks.first_click is None
+    assert marks.undo() is None
+
+
+def test_a_landmark_set_out_of_order_keeps_the_guide_on_the_first_missing_one():
+    marks = LandmarkSet()
+    marks.place(_points(0))  # start
+    marks.move("grasp", _points(4))  # dragged before its turn
+    assert marks.active == "left"
+    marks.select("next")
+    marks.place(_points(3))
+    assert marks.active == "left"  # back to the first one still missing
+
+
+def test_bad_points_and_names_are_named():
+    marks = LandmarkSet()
+    with pytest.raises(InputError, match="start"):
+        marks.place([0.0, np.nan, 0.0])
+    with pytest.raises(InputError, match="start"):
+        marks.place([1.0, 2.0])
+    with pytest.raises(InputError, match="landmark"):
+        marks.select("liver")
+    assert marks.clicks == 0
+
+
+def test_every_landmark_has_a_plain_title_and_a_hint():
+    for name in LANDMARK_NAMES:
+        assert LANDMARK_TITLES[name] and LANDMARK_HINTS[name]
+        assert LANDMARK_TITLES[name].lower() == LANDMARK_TITLES[name].lower().strip()
+    assert "liver bed" in LANDMARK_DESCRIPTIONS["start"] and "liver bed" in LANDMARK_HINTS["start"]
+
+
+# -- the trigger ------------------------------------------------------------------------------
+
+
+def test_only_the_owner_confirms_and_only_once_armed():
+    seen = []
+    trigger = GuiTrigger(owner=3, on_change=seen.append)
+    with pytest.raises(InputError, match="not armed"):
+        trigger.confirm(3)  # before the executor armed it: would not count
+    trigger.arm()
+    assert trigger.armed and seen[-1] is TriggerState.WAITING
+    with pytest.raises(InputError, match="tab 4 is watching"):
+        trigger.confirm(4)
+    trigger.confirm(3)
+    assert trigger.state() is TriggerState.CONFIRMED and not trigger.armed
+    assert seen[-1] is TriggerState.CONFIRMED
+
+
+def test_the_owner_going_away_stops_and_a_stopped_trigger_stays_stopped():
+    trigger = GuiTrigger(owner=1)
+    assert not trigger.client_gone(2)  # a watcher leaving changes nothing
+    assert trigger.client_gone(1) and trigger.state() is TriggerState.STOPPED
+    assert "disconnected" in trigger.stop_cause
+    trigger.arm()  # a plan withdrawn before the executor got to it never waits for a confirm
+    assert trigger.state() is TriggerState.STOPPED and not trigger.armed
+    assert trigger.wait(0.01) is False
+
+
+def test_closing_the_controlling_tab_mid_retraction_stops_the_executor_safely():
+    """The executor with the page's trigger on a fake tissue: the owner disconnects while the
+    robot moves; the retraction ends with operator_stop in a safe hold."""
+    robot = FakeTissueRobot(a=300.0, b=5.0)
+    trigger = GuiTrigger(owner=0)
+    steps = []
+
+    def watch() -> None:
+        steps.append(robot.t)
+        if len(steps) == 40:
+            trigger.client_gone(0)
+
+    executor = Executor(WatchedRobot(robot, watch), safety_config("ex-vivo"), trigger, 5.0)
+    confirmer = threading.Thread(target=lambda: (_wait_armed(trigger), trigger.confirm(0)))
+    confirmer.start()
+    outcome = executor.execute(straight_trajectory(robot.start))
+    confirmer.join()
+    assert outcome.stop_reason == "operator_stop" and outcome.moved
+    assert robot.holds == 1 and len(steps) == 40
+
+
+def _wait_armed(trigger: GuiTrigger) -> None:
+    for _ in range(500):
+        if trigger.armed:
+            return
+        threading.Event().wait(0.01)
+    raise AssertionError("never armed")
+
+
+def test_a_failing_watcher_never_stops_a_retraction():
+    robot = FakeTissueRobot(a=300.0, b=5.0)
+
+    def broken() -> None:
+        raise RuntimeError("the view went away")
+
+    from dkmp.execution.trigger import AutoTrigger
+
+    watched = WatchedRobot(robot, broken)
+    out = Executor(watched, safety_config("ex-vivo"), AutoTrigger()).execute(
+        straight_trajectory(robot.start)
+    )
+    assert out.ok and watched.watch_errors == len(out.times) - 1
