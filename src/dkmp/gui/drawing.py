@@ -1,0 +1,506 @@
+"""What the surgeon's screen draws in the 3-D view, and the geometry behind it.
+
+The geometry is numpy (tested without a browser): the ProMP band as a tube around the mean
+trajectory (:func:`band_mesh`), the seven feature vectors as arrows between landmarks
+(:func:`feature_arrows`).  :class:`SceneDrawer` puts them, the cloud, the landmark markers and
+the robot's motion into a viser scene (every tab sees the same scene) and keeps what it sent,
+so a test can compare the drawn trajectory with the policy's output.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from dkmp.errors import InputError
+from dkmp.gui.state import LANDMARK_COLORS, LANDMARK_TITLES
+from dkmp.landmarks import FEATURE_NAMES, LANDMARK_INDEX, LANDMARK_NAMES
+
+#: Width of the band around the mean: this many standard deviations.
+BAND_SIGMAS = 2.0
+#: The tube is never thinner than this radius (m), so a well-conditioned start stays visible.
+MIN_BAND_RADIUS = 0.0005
+#: Colours (RGB 0..255).
+TRAJECTORY_COLOR = (20, 90, 230)
+BAND_COLOR = (90, 160, 255)
+#: The material of every mesh: three.js's standard (PBR) one takes ~10 s to compile under
+#: software WebGL (headless Chromium) and would freeze the page at the first marker.
+MATERIAL = "toon3"
+ROBOT_PATH_COLOR = (40, 40, 40)
+EXECUTED_COLOR = (20, 170, 60)
+FEATURE_COLORS = (
+    (230, 159, 0),
+    (86, 180, 233),
+    (0, 158, 115),
+    (240, 228, 66),
+    (0, 114, 178),
+    (213, 94, 0),
+    (204, 121, 167),
+)
+
+
+def _frames(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Tangent, normal and binormal (T, 3) along a polyline, normals carried from point to
+    point by parallel transport (no twist)."""
+    n_pts = len(points)
+    tangent = np.gradient(points, axis=0) if n_pts > 1 else np.zeros_like(points)
+    norm = np.linalg.norm(tangent, axis=1)
+    fallback = np.array([0.0, 0.0, 1.0])
+    good = norm > 1e-12
+    if not good.any():
+        tangent = np.tile(fallback, (n_pts, 1))
+    else:
+        # Where the path stands still, use the nearest moving direction.
+        idx = np.flatnonzero(good)
+        nearest = idx[np.abs(np.arange(n_pts)[:, None] - idx[None, :]).argmin(axis=1)]
+        tangent = tangent[nearest] / norm[nearest][:, None]
+    normal = np.empty_like(tangent)
+    seed = np.array([0.0, 0.0, 1.0]) if abs(tangent[0, 2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+    n = seed - (seed @ tangent[0]) * tangent[0]
+    normal[0] = n / np.linalg.norm(n)
+    for k in range(1, n_pts):
+        n = normal[k - 1] - (normal[k - 1] @ tangent[k]) * tangent[k]
+        size = np.linalg.norm(n)
+        if size < 1e-9:  # the path turned by 90 degrees in one step: start a fresh normal
+            n = seed - (seed @ tangent[k]) * tangent[k]
+            size = np.linalg.norm(n)
+        normal[k] = n / size
+    binormal = np.cross(tangent, normal)
+    return tangent, normal, binormal
+
+
+def _sqrt_psd(m: np.ndarray) -> np.ndarray:
+    """Symmetric square roots of (..., k, k) positive semi-definite matrices (continuous in
+    the matrix, so the tube's rings do not flip between neighbouring steps)."""
+    w, v = np.linalg.eigh(0.5 * (m + np.swapaxes(m, -1, -2)))
+    return (v * np.sqrt(np.clip(w, 0.0, None))[..., None, :]) @ np.swapaxes(v, -1, -2)
+
+
+def band_mesh(
+    mean: np.ndarray,
+    cov: np.ndarray,
+    sigmas: float = BAND_SIGMAS,
+    segments: int = 16,
+    min_radius: float = MIN_BAND_RADIUS,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The trajectory's uncertainty band as a closed tube mesh.
+
+    Each ring is the ``sigmas``-standard-deviation ellipse of the step's covariance in the
+    plane across the path (the covariance projected onto the normal and binormal).
+
+    Parameters
+    ----------
+    mean : ndarray, shape (T, 3)
+    cov : ndarray, shape (T, 3, 3)
+    sigmas : float
+    segments : int
+        Vertices per ring.
+    min_radius : float
+        Smallest half-width (m) of a ring.
+
+    Returns
+    -------
+    vertices : ndarray, shape (T * segments, 3)
+    faces : ndarray of int, shape (2 * (T - 1) * segments, 3)
+    """
+    mean = np.asarray(mean, float)
+    cov = np.asarray(cov, float)
+    if mean.ndim != 2 or mean.shape[1] != 3 or len(mean) < 2:
+        raise InputError(f"mean: expected shape (T, 3) with T >= 2, got {mean.shape}")
+    if cov.shape != (len(mean), 3, 3):
+        raise InputError(f"cov: expected shape ({len(mean)}, 3, 3), got {cov.shape}")
+    if not (np.isfinite(mean).all() and np.isfinite(cov).all()):
+        raise InputError("mean, cov: contain NaN or inf")
+    if segments < 3:
+        raise InputError(f"segments: expected at least 3, got {segments}")
+    _, normal, binormal = _frames(mean)
+    basis = np.stack([normal, binormal], axis=2)  # (T, 3, 2)
+    across = np.swapaxes(basis, 1, 2) @ cov @ basis  # (T, 2, 2)
+    root = _sqrt_psd(across) * sigmas + min_radius * np.eye(2)
+    theta = np.linspace(0.0, 2.0 * np.pi, segments, endpoint=False)
+    circle = np.stack([np.cos(theta), np.sin(theta)], axis=0)  # (2, S)
+    rings = mean[:, :, None] + basis @ (root @ circle)  # (T, 3, S)
+    vertices = np.swapaxes(rings, 1, 2).reshape(-1, 3)
+    t, s = np.meshgrid(np.arange(len(mean) - 1), np.arange(segments), indexing="ij")
+    a = t * segments + s
+    b = t * segments + (s + 1) % segments
+    c = a + segments
+    d = b + segments
+    faces = np.concatenate([np.stack([a, b, c], -1), np.stack([b, d, c], -1)], axis=1)
+    return vertices, faces.reshape(-1, 3).astype(np.int32)
+
+
+@dataclass(frozen=True)
+class FeatureArrow:
+    """One feature vector drawn between two landmarks.
+
+    Attributes
+    ----------
+    index : int
+        0..6 (f1..f7).
+    name : str
+        Machine name (:data:`dkmp.landmarks.FEATURE_NAMES`).
+    start, end : ndarray, shape (3,)
+        From the base landmark to the target one: ``end - start`` is the feature.
+    share : float or None
+        Its share of the attribution (0..1; None without one).
+    """
+
+    index: int
+    name: str
+    start: np.ndarray
+    end: np.ndarray
+    share: float | None
+
+    @property
+    def label(self) -> str:
+        target, base = self.name.split("_from_")
+        text = f"f{self.index + 1} {target} from {base}"
+        return text if self.share is None else f"{text} · {100 * self.share:.0f} %"
+
+
+def feature_arrows(landmarks: np.ndarray, attribution: Any | None = None) -> list[FeatureArrow]:
+    """The seven Eq. 1 feature vectors as arrows from their base landmark to their target
+    (f1..f4 from ``start``, f5..f7 from ``next``).
+
+    Parameters
+    ----------
+    landmarks : ndarray, shape (5, 3)
+    attribution : dkmp.attribution.Attribution, optional
+        Each arrow's share is the size of its feature's contribution to the endpoint
+        (:attr:`Attribution.per_feature`, norm over the three axes) over the sum of all.
+    """
+    p = np.asarray(landmarks, float)
+    shares: np.ndarray | None = None
+    if attribution is not None:
+        size = np.linalg.norm(np.asarray(attribution.per_feature, float), axis=1)
+        total = float(size.sum())
+        shares = size / total if total > 0 else np.zeros(len(FEATURE_NAMES))
+    arrows = []
+    for k, name in enumerate(FEATURE_NAMES):
+        target, base = name.split("_from_")
+        arrows.append(
+            FeatureArrow(
+                k,
+                name,
+                p[LANDMARK_INDEX[base]].copy(),
+                p[LANDMARK_INDEX[target]].copy(),
+                None if shares is None else float(shares[k]),
+            )
+        )
+    return arrows
+
+
+def polyline_segments(points: np.ndarray) -> np.ndarray:
+    """Consecutive points (T, 3) as line segments (T - 1, 2, 3)."""
+    p = np.asarray(points, float)
+    return np.stack([p[:-1], p[1:]], axis=1)
+
+
+def segments_polyline(segments: np.ndarray) -> np.ndarray:
+    """Line segments (T - 1, 2, 3) back to the polyline (T, 3) they were made from."""
+    s = np.asarray(segments, float)
+    return np.concatenate([s[:, 0], s[-1:, 1]], axis=0)
+
+
+class SceneDrawer:
+    """Draws into a viser scene (``server.scene``: every tab sees it).
+
+    Parameters
+    ----------
+    scene : viser.SceneApi
+    marker_radius : float
+        Radius (m) of the landmark markers; the arrows and lines scale with it.
+    """
+
+    def __init__(self, scene: Any, marker_radius: float = 0.0015) -> None:
+        self.scene = scene
+        self.r = float(marker_radius)
+        self.handles: dict[str, Any] = {}
+        #: What was last drawn, in the scene frame (for tests and the log).
+        self.drawn: dict[str, np.ndarray] = {}
+
+    def _put(self, key: str, handle: Any) -> Any:
+        self.handles[key] = handle
+        return handle
+
+    def remove(self, prefix: str) -> None:
+        """Remove every drawn node whose key starts with ``prefix``."""
+        keys = [k for k in self.handles if k.startswith(prefix)]
+        # Children first: removing a node removes its children in the browser too.
+        keys.sort(key=lambda k: -str(getattr(self.handles[k], "name", "")).count("/"))
+        for key in keys:
+            try:
+                self.handles.pop(key).remove()
+            except Exception:  # noqa: BLE001 (a node already gone is fine)
+                pass
+        for key in [k for k in self.drawn if k.startswith(prefix)]:
+            del self.drawn[key]
+
+    # -- the scene -----------------------------------------------------------------------------
+
+    def cloud(self, cloud: np.ndarray, point_size: float = 0.0008) -> None:
+        """The coloured point cloud (P, 6): x, y, z (m), r, g, b (0..1)."""
+        xyz = np.ascontiguousarray(cloud[:, :3], dtype=np.float32)
+        rgb = np.clip(np.asarray(cloud[:, 3:6]) * 255.0, 0, 255).astype(np.uint8)
+        self._put(
+            "cloud",
+            self.scene.add_point_cloud(
+                "/cloud",
+                points=xyz,
+                colors=rgb,
+                point_size=point_size,
+                point_shape="circle",
+                precision="float32",
+            ),
+        )
+        self.drawn["cloud"] = xyz
+
+    def landmarks(self, points: dict[str, np.ndarray | None], active: str | None) -> None:
+        """A marker and a label for each landmark set; the active one is ringed."""
+        for k, name in enumerate(LANDMARK_NAMES):
+            p = points.get(name)
+            key = f"landmark/{name}"
+            if p is None:
+                self.remove(key)
+                continue
+            self._put(
+                f"{key}/marker",
+                self.scene.add_icosphere(
+                    f"/landmarks/{name}",
+                    material=MATERIAL,
+                    radius=self.r,
+                    color=LANDMARK_COLORS[name],
+                    position=tuple(float(v) for v in p),
+                ),
+            )
+            label = f"{k + 1} {name}: {LANDMARK_TITLES[name].lower()}"
+            self._put(
+                f"{key}/label",
+                self.scene.add_label(
+                    f"/landmarks/{name}/label",
+                    label,
+                    position=tuple(float(v) for v in p + np.array([0, 0, 2.5 * self.r])),
+                    anchor="bottom-center",
+                    font_screen_scale=0.8,
+                ),
+            )
+            self.drawn[f"{key}/point"] = np.asarray(p, float).copy()
+        self.remove("active")
+        if active is not None and points.get(active) is not None:
+            self._put(
+                "active",
+                self.scene.add_icosphere(
+                    "/landmarks/active",
+                    material=MATERIAL,
+                    radius=2.2 * self.r,
+                    color=LANDMARK_COLORS[active],
+                    opacity=0.35,
+                    position=tuple(float(v) for v in points[active]),
+                ),
+            )
+
+    def handle_for(self, name: str, point: np.ndarray, on_release: Any) -> None:
+        """A drag handle (translation only) on landmark ``name``; ``on_release(position)`` is
+        called with the scene position (3,) where the surgeon let go of it."""
+        self.remove("gizmo")
+        handle = self.scene.add_transform_controls(
+            "/gizmo",
+            scale=12 * self.r,
+            disable_rotations=True,
+            depth_test=False,
+            position=tuple(float(v) for v in point),
+        )
+
+        def released(event: Any) -> None:
+            if getattr(event, "phase", "end") == "end":
+                on_release(event.client_id, np.asarray(event.target.position, float))
+
+        handle.on_update(released)
+        self._put("gizmo", handle)
+
+    def features(self, landmarks: np.ndarray, attribution: Any | None = None) -> None:
+        """The seven feature vectors as labelled arrows, thicker where they mattered more."""
+        self.remove("feature")
+        for arrow in feature_arrows(landmarks, attribution):
+            weight = 1.0 if arrow.share is None else 0.6 + 3.0 * arrow.share
+            color = FEATURE_COLORS[arrow.index]
+            self._put(
+                f"feature/{arrow.index}",
+                self.scene.add_arrows(
+                    f"/features/f{arrow.index + 1}",
+                    points=np.stack([arrow.start, arrow.end])[None].astype(np.float32),
+                    colors=color,
+                    shaft_radius=0.18 * self.r * weight,
+                    head_radius=0.55 * self.r * weight,
+                    head_length=1.6 * self.r,
+                ),
+            )
+            # Labels at 60 % along each arrow: f1..f4 share their base, so they fan out.
+            where = arrow.start + 0.6 * (arrow.end - arrow.start)
+            self._put(
+                f"feature/{arrow.index}/label",
+                self.scene.add_label(
+                    f"/features/f{arrow.index + 1}/label",
+                    arrow.label,
+                    position=tuple(float(v) for v in where),
+                    anchor="center-left",
+                    font_screen_scale=0.7,
+                ),
+            )
+            self.drawn[f"feature/{arrow.index}"] = np.stack([arrow.start, arrow.end])
+
+    def prediction(
+        self,
+        mean: np.ndarray,
+        cov: np.ndarray,
+        endpoint: np.ndarray,
+        region_radius: float,
+        robot_path: np.ndarray | None,
+    ) -> None:
+        """The predicted mean trajectory, its band, the endpoint with its calibrated region,
+        and (live) the path the robot will follow from its grasper."""
+        self.remove("prediction")
+        mean = np.asarray(mean, float)
+        self._put(
+            "prediction/mean",
+            self.scene.add_line_segments(
+                "/prediction/mean",
+                points=polyline_segments(mean).astype(np.float32),
+                colors=TRAJECTORY_COLOR,
+                thickness=0.5 * self.r,
+            ),
+        )
+        self.drawn["prediction/mean"] = mean.copy()
+        vertices, faces = band_mesh(mean, cov)
+        self._put(
+            "prediction/band",
+            self.scene.add_mesh_simple(
+                "/prediction/band",
+                material=MATERIAL,
+                vertices=vertices.astype(np.float32),
+                faces=faces,
+                color=BAND_COLOR,
+                opacity=0.3,
+                side="double",
+                cast_shadow=False,
+                receive_shadow=False,
+            ),
+        )
+        self.drawn["prediction/band"] = vertices
+        self._put(
+            "prediction/endpoint",
+            self.scene.add_icosphere(
+                "/prediction/endpoint",
+                material=MATERIAL,
+                radius=1.2 * self.r,
+                color=TRAJECTORY_COLOR,
+                position=tuple(float(v) for v in endpoint),
+            ),
+        )
+        self._put(
+            "prediction/region",
+            self.scene.add_icosphere(
+                "/prediction/region",
+                material=MATERIAL,
+                radius=max(float(region_radius), self.r),
+                color=BAND_COLOR,
+                subdivisions=2,
+                wireframe=True,
+                position=tuple(float(v) for v in endpoint),
+                cast_shadow=False,
+                receive_shadow=False,
+            ),
+        )
+        self._put(
+            "prediction/endpoint/label",
+            self.scene.add_label(
+                "/prediction/endpoint/label",
+                "predicted endpoint",
+                position=tuple(float(v) for v in endpoint + np.array([0, 0, 2 * self.r])),
+                anchor="bottom-center",
+                font_screen_scale=0.8,
+            ),
+        )
+        self.drawn["prediction/endpoint"] = np.asarray(endpoint, float).copy()
+        if robot_path is not None:
+            self._put(
+                "prediction/robot",
+                self.scene.add_line_segments(
+                    "/prediction/robot",
+                    points=polyline_segments(robot_path).astype(np.float32),
+                    colors=ROBOT_PATH_COLOR,
+                    thickness=0.25 * self.r,
+                ),
+            )
+            self.drawn["prediction/robot"] = np.asarray(robot_path, float).copy()
+
+    def demonstrated(self, positions: np.ndarray) -> None:
+        """A recorded scene's demonstrated retraction (for comparison)."""
+        self._put(
+            "demonstrated",
+            self.scene.add_line_segments(
+                "/demonstrated",
+                points=polyline_segments(positions).astype(np.float32),
+                colors=(120, 120, 120),
+                thickness=0.35 * self.r,
+            ),
+        )
+        self.drawn["demonstrated"] = np.asarray(positions, float).copy()
+
+    def trajectory_points(self) -> np.ndarray | None:
+        """The mean trajectory (T, 3) as sent to the browser (from the scene node itself)."""
+        handle = self.handles.get("prediction/mean")
+        if handle is None:
+            return None
+        return segments_polyline(np.asarray(handle.points, float))
+
+    # -- the robot in motion -------------------------------------------------------------------
+
+    def motion(
+        self,
+        grasper: np.ndarray,
+        executed: np.ndarray,
+        membrane: tuple[np.ndarray, np.ndarray] | None,
+    ) -> None:
+        """The grasper (3,), the path it has travelled (K, 3) and the gallbladder's surface
+        (vertices, triangles) as they are now."""
+        self._put(
+            "motion/grasper",
+            self.scene.add_icosphere(
+                "/motion/grasper",
+                material=MATERIAL,
+                radius=1.3 * self.r,
+                color=EXECUTED_COLOR,
+                position=tuple(float(v) for v in grasper),
+            ),
+        )
+        if len(executed) >= 2:
+            self._put(
+                "motion/path",
+                self.scene.add_line_segments(
+                    "/motion/path",
+                    points=polyline_segments(executed).astype(np.float32),
+                    colors=EXECUTED_COLOR,
+                    thickness=0.5 * self.r,
+                ),
+            )
+            self.drawn["motion/path"] = np.asarray(executed, float).copy()
+        if membrane is not None:
+            vertices, faces = membrane
+            self._put(
+                "motion/membrane",
+                self.scene.add_mesh_simple(
+                    "/motion/membrane",
+                    material=MATERIAL,
+                    vertices=np.asarray(vertices, np.float32),
+                    faces=np.asarray(faces, np.int32),
+                    color=(60, 170, 80),
+                    opacity=0.55,
+                    side="double",
+                    cast_shadow=False,
+                    receive_shadow=False,
+                ),
+            )
