@@ -503,6 +503,7 @@ OTHER_COMMAND_PATHS: dict[str, tuple[dict[str, str], dict[str, str]]] = {
     # Without --out, split replaces DATA.h5 itself (with --force): its own, atomic, business.
     "split": ({"data": "DATA.h5"}, {"out": "--out"}),
     "import-bag": ({"bag": "BAG", "topics": "--topics", "labels": "--labels"}, {"out": "--out"}),
+    "gui": ({"model": "--model", "scene": "--scene"}, {"log": "--log"}),
 }
 #: Seeds of those commands' options, checked against the limit of ``--seed``.
 OTHER_COMMAND_SEEDS = {"seed": "--seed", "split_seed": "--split-seed"}
@@ -725,6 +726,9 @@ def build_parser() -> _Parser:
     from dkmp.data_command import register as register_split
 
     register_split(sub)
+    from dkmp.gui.command import register as register_gui
+
+    register_gui(sub)  # viser (the gui extra) is imported only when the command runs
     for p in sub.choices.values():
         _add_debug(p)
         p.epilog = p.epilog or EPILOG

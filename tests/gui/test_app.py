@@ -1,0 +1,225 @@
+"""The surgeon's screen on the server side, clicked by fake events: bad input never crashes it
+(clicks before the cloud, a broken model, watchers, malformed events), a recorded scene is
+picked and predicted but never executed, the log is written, and ``dkmp gui``'s options."""
+
+from __future__ import annotations
+
+import math
+import threading
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from dkmp.errors import ModelFileError
+from dkmp.gui.app import Phase, check_host
+from dkmp.gui.browser import wait_for
+from dkmp.gui.log import read_log
+from dkmp.gui.picking import ViewCamera, quaternion_matrix
+from dkmp.gui.sources import RecordedSource
+from dkmp.landmarks import LANDMARK_NAMES
+
+
+class _Camera:
+    """What viser reports of a tab's camera: a view from above the recorded scene."""
+
+    def __init__(self, position, target, width=1280, height=800, fov=0.87):
+        z = np.asarray(target, float) - np.asarray(position, float)
+        z /= np.linalg.norm(z)
+        x = np.cross(z, [0.0, 0.0, 1.0])
+        x /= np.linalg.norm(x)
+        y = np.cross(z, x)
+        r = np.stack([x, y, z], axis=1)
+        w = math.sqrt(max(1.0 + np.trace(r), 1e-12)) / 2.0
+        self.wxyz = np.array(
+            [
+                w,
+                (r[2, 1] - r[1, 2]) / (4 * w),
+                (r[0, 2] - r[2, 0]) / (4 * w),
+                (r[1, 0] - r[0, 1]) / (4 * w),
+            ]
+        )
+        assert np.allclose(quaternion_matrix(self.wxyz), r)
+        self.position = np.asarray(position, float)
+        self.fov, self.image_width, self.image_height = fov, width, height
+
+
+class _Client:
+    def __init__(self, camera) -> None:
+        self.camera = camera
+        self.notes: list[str] = []
+
+    def add_notification(self, title, body, **kw) -> None:
+        self.notes.append(f"{title}: {body}")
+
+
+def _click_at(app, client_id, client, point):
+    """A fake click event whose ray passes through scene point (3,)."""
+    cam = ViewCamera.of_client(client.camera)
+    origin, direction = cam.ray(cam.project(np.asarray(point, float))[0])
+    app._on_scene_click(
+        SimpleNamespace(
+            client_id=client_id, client=client, ray_origin=origin, ray_direction=direction
+        )
+    )
+
+
+@pytest.fixture()
+def recorded(gui_scene_file):
+    return RecordedSource(gui_scene_file, demo=2)
+
+
+def _viewer(app):
+    position, target = app.view_pose
+    return _Client(_Camera(position, target))
+
+
+def test_a_recorded_scene_is_picked_and_predicted_but_never_executed(
+    make_app, recorded, gui_policy, gui_data
+):
+    app = make_app(recorded, lambda: gui_policy)
+    assert app.wait_ready(60)
+    app.controller = 7
+    client = _viewer(app)
+    demo = gui_data.demos[2]
+    for k, name in enumerate(LANDMARK_NAMES):
+        _click_at(app, 7, client, demo.landmarks[k])
+        assert app.landmarks.get(name) is not None, app.message
+    plan = wait_for(lambda: app.phase is Phase.PLANNED and app.plan, 30, "the plan")
+    assert np.allclose(
+        app.drawer.trajectory_points(), gui_policy.predict(app.landmarks.as_array()).mean, atol=1e-7
+    )
+    assert np.allclose(app.drawer.drawn["demonstrated"], demo.positions)
+    assert plan.robot_path is None and app.trigger is None and app.h_confirm.disabled
+    assert "no robot" in app.h_robot.content
+    # Clicking on the recorded landmarks' pixels (cloud points) lands on them, or on the
+    # visible surface a few mm in front where this view hides them.
+    errors = np.linalg.norm(app.landmarks.as_array() - demo.landmarks, axis=1)
+    assert np.median(errors) == 0.0 and errors.max() < 0.006, errors
+    entry = wait_for(lambda: read_log(app.log.path)["retractions"], 10, "the logged plan")[-1]
+    assert entry["outcome"] is None and entry["prediction"]["predict_ms"] > 0
+    assert set(entry["landmarks"]) == set(LANDMARK_NAMES)
+
+
+def test_a_model_that_fails_to_load_is_shown_and_picking_still_works(make_app, recorded):
+    def broken():
+        raise ModelFileError("--model /nowhere: cannot read it (No such file or directory)")
+
+    app = make_app(recorded, broken)
+    assert not app.wait_ready(60)  # the scene loaded, the model did not
+    assert app.phase is Phase.PICKING
+    assert "could not be loaded" in app.h_title.content and "/nowhere" in app.h_title.content
+    app.controller = 1
+    client = _viewer(app)
+    for k in range(5):
+        _click_at(app, 1, client, recorded.demo.landmarks[k])
+    assert app.landmarks.complete and app.plan is None
+    assert "No prediction" in app.h_prediction.content
+    assert read_log(app.log.path)["model"]["error"].startswith("--model /nowhere")
+
+
+def test_clicks_before_the_cloud_and_from_watchers_are_refused(make_app, gui_scene_file):
+    gate = threading.Event()
+
+    class Slow(RecordedSource):
+        def observe(self):
+            gate.wait(30)
+            return super().observe()
+
+    app = make_app(Slow(gui_scene_file, 0), lambda: None)
+    app.controller = 0
+    client = _Client(_Camera([0, -0.2, 0.3], [0, 0, 0]))
+    _click_at(app, 0, client, [0.0, 0.0, 0.0])
+    assert "still loading" in app.message and app.landmarks.clicks == 0
+    gate.set()
+    wait_for(lambda: app.phase is Phase.PICKING, 60, "the scene")
+    watcher = _Client(client.camera)
+    _click_at(app, 5, watcher, app.cloud[0, :3])
+    assert app.landmarks.clicks == 0 and "watching" in watcher.notes[-1]
+
+
+def test_malformed_events_and_empty_space_never_raise(make_app, recorded, gui_policy):
+    app = make_app(recorded, lambda: gui_policy)
+    assert app.wait_ready(60)
+    app.controller = 0
+    broken = _Client(_Camera([0, -0.2, 0.3], [0, 0, 0]))
+    broken.camera.image_height = 0  # a tab that has not reported its canvas yet
+    app._on_scene_click(
+        SimpleNamespace(client_id=0, client=broken, ray_origin=(0, 0, 1), ray_direction=(0, 0, -1))
+    )
+    assert "width, height" in app.message  # shown, not raised
+    client = _viewer(app)
+    app._on_scene_click(
+        SimpleNamespace(
+            client_id=0, client=client, ray_origin=(5.0, 5.0, 5.0), ray_direction=(1.0, 0.0, 0.0)
+        )
+    )
+    assert "Nothing under the cursor" in app.message
+    app._on_scene_click(
+        SimpleNamespace(client_id=0, client=client, ray_origin=(0, 0, 1), ray_direction="up")
+    )
+    assert "direction" in app.message and app.landmarks.clicks == 0
+    assert any("_on_scene_click" in e for e in app._errors)
+
+
+def test_landmarks_that_fail_validation_are_shown_with_the_message(make_app, recorded, gui_policy):
+    app = make_app(recorded, lambda: gui_policy)
+    assert app.wait_ready(60)
+    app.controller = 0
+    client = _viewer(app)
+    marks = recorded.demo.landmarks
+    for k in (0, 1, 1, 3, 4):  # "right" clicked on the left end
+        _click_at(app, 0, client, marks[k])
+    message = wait_for(lambda: app.validation_error, 30, "the validation message")
+    assert "'left' and 'right'" in message and "not valid" in app.h_prediction.content
+    assert app.plan is None
+    app.landmarks.select("right")
+    _click_at(app, 0, client, marks[2])
+    wait_for(lambda: app.plan, 30, "the plan once corrected")
+    assert app.validation_error is None
+
+
+def test_undo_and_reset_withdraw_the_plan(make_app, recorded, gui_policy):
+    app = make_app(recorded, lambda: gui_policy)
+    assert app.wait_ready(60)
+    app.controller = 0
+    client = _viewer(app)
+    for k in range(5):
+        _click_at(app, 0, client, recorded.demo.landmarks[k])
+    wait_for(lambda: app.plan, 30, "the plan")
+    event = SimpleNamespace(client_id=0, client=client)
+    app._on_undo(event)
+    assert app.plan is None and app.landmarks.active == "grasp"
+    assert "prediction/mean" not in app.drawer.drawn
+    app.move_landmark("grasp", recorded.demo.landmarks[4] + 0.0001)
+    wait_for(lambda: app.plan, 30, "the plan after the move")
+    app._on_reset(event)
+    assert app.landmarks.missing == list(LANDMARK_NAMES) and app.plan is None
+
+
+def test_a_non_loopback_host_needs_the_explicit_flag():
+    assert check_host("127.0.0.1", False) == "127.0.0.1"
+    assert check_host("0.0.0.0", True) == "0.0.0.0"
+    with pytest.raises(Exception, match="--allow-remote"):
+        check_host("0.0.0.0", False)
+
+
+def test_dkmp_gui_refuses_a_remote_host_without_the_flag(capsys):
+    from dkmp.cli import main
+
+    with pytest.raises(SystemExit) as exit_info:
+        main(["gui", "--host", "192.168.1.5", "--port", "0"])
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert "--allow-remote" in err and "192.168.1.5" in err
+
+
+def test_dkmp_gui_refuses_to_replace_a_log_and_names_a_missing_scene(tmp_path, capsys):
+    from dkmp.cli import main
+
+    log = tmp_path / "old.json"
+    log.write_text("{}")
+    assert main(["gui", "--log", str(log), "--port", "0"]) == 1
+    assert "--log" in capsys.readouterr().err
+    assert main(["gui", "--scene", str(tmp_path / "none.h5"), "--port", "0"]) == 1
+    assert "--scene" in capsys.readouterr().err
