@@ -13,7 +13,10 @@ if [ ! -f "$stamp" ] || [ "$root/pyproject.toml" -nt "$stamp" ]; then
   # The CPU build of torch first: resolving it through the project's pin keeps pip from
   # pulling a multi-GB CUDA build.
   "$venv/bin/python" -m pip install --quiet "torch==2.13.0"
-  "$venv/bin/python" -m pip install --quiet -e "$root[train,sim,dev,bags]"
+  # gui: the surgeon's screen (viser); gui-test: Playwright, which drives it in the system's
+  # Chromium for the browser tests (.ci/run installs Debian's chromium; without it those
+  # tests are skipped locally, with the reason).
+  "$venv/bin/python" -m pip install --quiet -e "$root[train,sim,dev,bags,gui,gui-test]"
   touch "$stamp"
 fi
 export PATH="$venv/bin:$PATH"

@@ -1,0 +1,250 @@
+"""One pass through the surgeon's screen in headless Chromium, measured — the flow of its
+end-to-end test, and the command that takes the README's screenshots.
+
+:func:`tour` drives a live page like a surgeon who knows where the landmarks are: each click
+goes to the pixel where the cloud point nearest to the true landmark is drawn (computed from
+the tab's camera).  In order it
+
+1. clicks on empty space (the page must say so);
+2. picks the five landmarks with ``left`` and ``right`` exchanged — a scene outside the
+   training envelope: the warning must show and Confirm stay disabled;
+3. picks ``left`` again at the right place, which puts both ends of the line on one point:
+   the validation message must show; then ``right`` again: the scene is in distribution;
+4. checks that each landmark landed within a few millimetres of the intended point and that
+   the drawn trajectory is the policy's output; screenshot ``gui-landmarks.png``;
+5. confirms, waits for the retraction, checks the outcome record (page and log);
+   screenshot ``gui-force.png``;
+6. cuts, and waits for the next step of the surgery (a new cloud, the landmarks cleared).
+
+``python -m dkmp.gui.tour --out docs/figures [--model DIR]`` runs it on the default model
+(or the one given) and writes the screenshots.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dkmp.gui.browser import Browser, SurgeonPage, wait_for
+from dkmp.gui.picking import nearest_point
+from dkmp.landmarks import LANDMARK_INDEX, LANDMARK_NAMES
+
+#: Longest wait (s) for any one thing the page does.
+STEP_TIMEOUT = 90.0
+
+
+def _intended(app: Any) -> dict[str, np.ndarray]:
+    """The cloud point nearest to each true landmark (what a surgeon aims at and can hit)."""
+    exact = app.view.exact
+    return {n: nearest_point(app.cloud, exact[LANDMARK_INDEX[n]])[1] for n in LANDMARK_NAMES}
+
+
+def _empty_pixel(page: SurgeonPage) -> tuple[float, float]:
+    """A pixel of the view where no cloud point is drawn (a corner left of the panel)."""
+    cam = page.camera()
+    uv, depth = cam.project(page.app.cloud[:, :3])
+    uv = uv[depth > 0]
+    for x, y in ((0.04, 0.5), (0.04, 0.9), (0.3, 0.95), (0.5, 0.97)):
+        px = np.array([x * cam.width, y * cam.height])
+        if np.min(np.linalg.norm(uv - px, axis=1)) > 40:
+            scale = page._canvas or page.page.locator("canvas").first.bounding_box()
+            return (
+                scale["x"] + px[0] * scale["width"] / cam.width,
+                scale["y"] + px[1] * scale["height"] / cam.height,
+            )
+    raise RuntimeError("the cloud covers the whole view: no empty pixel to click")
+
+
+def _click(page: SurgeonPage, name: str, point: np.ndarray) -> np.ndarray:
+    """Click ``point`` for landmark ``name`` and wait until the app has it; returns it."""
+    app = page.app
+    before = app.landmarks.get(name)
+    page.click_point(point)
+
+    def landed() -> np.ndarray | None:
+        got = app.landmarks.get(name)
+        if got is None or (before is not None and np.array_equal(got, before)):
+            return None
+        return got
+
+    return wait_for(landed, STEP_TIMEOUT, f"landmark {name} to be set")
+
+
+def _wait_text(page: SurgeonPage, text: str) -> None:
+    """Wait until the page shows ``text``."""
+    wait_for(lambda: text in page.text(), 30, f"the page to show {text!r}", poll=0.2)
+
+
+def _wait_message(page: SurgeonPage, text: str) -> str:
+    return wait_for(lambda: text in page.app.message and page.app.message, 30, repr(text))
+
+
+def tour(app: Any, page: SurgeonPage, shots: Path | None = None) -> dict[str, Any]:
+    """Drive ``page`` through one retraction and the next step (module docstring).
+
+    Parameters
+    ----------
+    app : SurgeonApp
+        Live (``LiveSource``), loaded (:meth:`SurgeonApp.wait_ready`).
+    page : SurgeonPage
+        A tab on it that controls.
+    shots : Path, optional
+        Directory for the screenshots (``gui-*.png``); None takes none.
+
+    Returns
+    -------
+    dict
+        What was measured: ``empty_click`` (the page's message), ``ood`` (verdict, warning
+        shown, Confirm enabled), ``validation`` (the message), ``pick_error_mm`` (per
+        landmark, from the intended point), ``click_error_mm`` (from the true landmark),
+        ``trajectory_error_m`` (drawn minus the policy's mean, max abs), ``robot_path_error_m``,
+        ``confirm_enabled``, ``outcome`` (the app's record), ``outcome_on_page``,
+        ``logged_outcome``, ``cut``, ``next_step`` and ``seconds`` per stage.
+    """
+    from playwright.sync_api import expect
+
+    from dkmp.gui.app import Phase
+
+    report: dict[str, Any] = {"seconds": {}}
+    t0 = time.perf_counter()
+
+    def stage(name: str) -> None:
+        report["seconds"][name] = round(time.perf_counter() - t0, 2)
+
+    def confirm_button():
+        return page.page.get_by_role("button", name="Confirm", exact=True).first
+
+    page.camera()
+    page.dismiss_notices(wait=3.0)
+    stage("loaded")
+    # 1. Empty space.
+    page.click_pixel(*_empty_pixel(page))
+    report["empty_click"] = _wait_message(page, "Nothing under the cursor")
+    # 2. Left and right exchanged: outside the envelope.
+    aim = _intended(app)
+    swapped = {**aim, "left": aim["right"], "right": aim["left"]}
+    for name in LANDMARK_NAMES:
+        _click(page, name, swapped[name])
+    plan = wait_for(lambda: app.phase is Phase.PLANNED and app.plan, STEP_TIMEOUT, "the plan")
+    _wait_text(page, "Outside what the model was trained on")
+    time.sleep(0.5)  # give a wrongly armed robot the time to show
+    report["ood"] = {
+        "in_distribution": bool(plan.verdict.in_distribution),
+        "failed_checks": list(plan.verdict.failed),
+        "warning_shown": "Outside what the model was trained on" in page.text(),
+        "confirm_enabled": confirm_button().is_enabled(),
+        "armed": app.trigger is not None and app.trigger.armed,
+    }
+    if shots is not None:
+        page.screenshot(shots / "gui-ood.png")
+    stage("ood")
+    # 3. Pick left again at its place: both ends on one point, then right.
+    page.press("Left")
+    _click(page, "left", aim["left"])
+    report["validation"] = wait_for(
+        lambda: app.validation_error, STEP_TIMEOUT, "the validation message"
+    )
+    _wait_text(page, "These landmarks are not valid")
+    page.press("Right")
+    _click(page, "right", aim["right"])
+    plan = wait_for(
+        lambda: app.phase is Phase.PLANNED and app.plan, STEP_TIMEOUT, "the in-distribution plan"
+    )
+    expect(confirm_button()).to_be_enabled(timeout=STEP_TIMEOUT * 1e3)
+    stage("picked")
+    # 4. Where the clicks landed, and what is drawn.
+    landmarks = app.landmarks.as_array()
+    report["pick_error_mm"] = {
+        n: float(np.linalg.norm(landmarks[LANDMARK_INDEX[n]] - aim[n]) * 1e3)
+        for n in LANDMARK_NAMES
+    }
+    report["click_error_mm"] = {
+        n: float(np.linalg.norm(landmarks[LANDMARK_INDEX[n]] - app.view.exact[k]) * 1e3)
+        for k, n in enumerate(LANDMARK_NAMES)
+    }
+    reference = app.policy.predict(landmarks)
+    drawn = app.drawer.trajectory_points()
+    report["in_distribution"] = bool(plan.verdict.in_distribution)
+    report["trajectory_error_m"] = float(np.abs(drawn - reference.mean).max())
+    tool = app.source.to_scene(app.source.surgery.robot.tool_pose()[0])
+    robot_path = app.drawer.drawn["prediction/robot"]
+    report["robot_path_error_m"] = float(
+        np.abs(robot_path - (reference.mean - reference.mean[0] + tool)).max()
+    )
+    report["confirm_enabled"] = confirm_button().is_enabled()
+    report["arrows_drawn"] = sorted(k for k in app.drawer.drawn if k.startswith("feature/"))
+    if shots is not None:
+        page.dismiss_notices()
+        page.screenshot(shots / "gui-landmarks.png")
+    # 5. Confirm and watch.
+    page.press("Confirm")
+    wait_for(lambda: app.phase is Phase.EXECUTED, STEP_TIMEOUT, "the retraction to end")
+    stage("executed")
+    outcome = app.outcome
+    report["outcome"] = outcome.to_dict()
+    _wait_text(page, "Outcome record")
+    report["outcome_on_page"] = outcome.stop_reason in page.text()
+    report["logged_outcome"] = app.log.retractions[-1]["outcome"]
+    if shots is not None:
+        page.page.get_by_text("Wrist force against the limit").scroll_into_view_if_needed()
+        time.sleep(1.0)  # the last frames of the motion
+        page.dismiss_notices()
+        page.screenshot(shots / "gui-force.png")
+    # 6. Cut, and the next step.
+    page.press("Cut at the next dissection point")
+    wait_for(
+        lambda: app.phase is Phase.PICKING and app.view.step == 1, STEP_TIMEOUT, "the next step"
+    )
+    report["cut"] = app.last_cut
+    report["next_step"] = {
+        "step": app.view.step,
+        "landmarks_cleared": not any(app.landmarks.get(n) is not None for n in LANDMARK_NAMES),
+    }
+    stage("next step")
+    return report
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m dkmp.gui.tour``: the tour on a model, writing the screenshots."""
+    from dkmp.gui.app import SurgeonApp
+    from dkmp.gui.sources import LiveSource
+
+    parser = argparse.ArgumentParser(
+        prog="python -m dkmp.gui.tour", description=__doc__.split("\n\n")[0]
+    )
+    parser.add_argument("--out", type=Path, required=True, help="directory for gui-*.png")
+    parser.add_argument("--model", type=Path, default=None, help="default: the default model")
+    parser.add_argument("--scenario", choices=("phantom", "ex-vivo"), default="phantom")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args(argv)
+
+    def load():
+        from dkmp.policy import DKMPPolicy
+
+        if args.model is not None:
+            return DKMPPolicy.load(args.model)
+        from dkmp.default_model import default_model
+
+        return default_model(args.scenario)
+
+    label = str(args.model) if args.model else "default model"
+    source = LiveSource(args.scenario, args.seed, steps=3)
+    with SurgeonApp(source, load, label, port=0, log_path=None) as app:
+        if not app.wait_ready(timeout=900):
+            print(f"the page did not load: {app.model_error or app.message}", file=sys.stderr)
+            return 1
+        with Browser() as browser:
+            report = tour(app, browser.open(app), shots=args.out)
+    for key in ("pick_error_mm", "trajectory_error_m", "seconds"):
+        print(f"{key}: {report[key]}")
+    print(f"outcome: {report['outcome']['stop_reason']}: {report['outcome']['message']}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
