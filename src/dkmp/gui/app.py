@@ -75,7 +75,10 @@ DEFAULT_MAX_POINTS = 200_000
 MOTION_RATE_HZ = 10.0
 LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "::1")
 #: The cloud's radius fills this fraction of half the view's height at the start.
-VIEW_FILL = 0.55
+VIEW_FILL = 0.7
+#: ... seen through a canvas of about this aspect, shifted left by this fraction of its width.
+VIEW_ASPECT = 1.6
+VIEW_SHIFT = 0.3
 
 
 class Phase(enum.Enum):
@@ -230,6 +233,7 @@ class SurgeonApp:
             self.h_message = gui.add_markdown("", order=15)
             self.h_time = gui.add_markdown(picking_time_text(None, self.scenario), order=16)
         with gui.add_folder("Prediction", order=20):
+            self.h_warning = gui.add_html("", order=20.5, visible=False)
             self.h_prediction = gui.add_markdown("Set the five landmarks first.", order=21)
             self.h_override = gui.add_checkbox(
                 "Override the warning",
@@ -312,7 +316,7 @@ class SurgeonApp:
                 return "Confirm is blocked: the scene is outside the training envelope."
             return "Preparing the robot..."
         if phase is Phase.EXECUTED:
-            return "Retraction done. Cut at the next dissection point, or pick again."
+            return "Retraction done: the robot holds the tissue. Cut at the next dissection point."
         if phase is Phase.CUTTING:
             return "Cutting, easing off and grasping again..."
         if phase is Phase.DONE:
@@ -457,6 +461,13 @@ class SurgeonApp:
         xyz = cloud[:, :3]
         radius = float(np.percentile(np.linalg.norm(xyz - xyz.mean(axis=0), axis=1), 98))
         distance = radius / math.tan(0.5 * float(view.fov)) / VIEW_FILL
+        # Aim to the right of the scene, so it shows in the view's left part (the panel
+        # covers the right of the canvas).
+        right = np.cross(-back, [0.0, 0.0, 1.0])
+        if np.linalg.norm(right) > 1e-9:
+            right /= np.linalg.norm(right)
+            half_width = math.tan(0.5 * float(view.fov)) * VIEW_ASPECT * distance
+            target = target + VIEW_SHIFT * half_width * right
         return target + distance * back, target
 
     def _aim_camera(self, client: Any) -> None:
@@ -604,6 +615,7 @@ class SurgeonApp:
         self.override = False
         self.h_override.visible = False
         self.h_override.value = False
+        self.h_warning.visible = False
         self.drawer.remove("prediction")
         self.drawer.remove("feature")
         self.h_prediction.content = "Set the five landmarks first."
@@ -733,6 +745,8 @@ class SurgeonApp:
             self.h_prediction.content = self._prediction_text()
             inside = plan.verdict.in_distribution
             self.h_override.visible = not inside and self.source.can_execute
+            self.h_warning.content = _warning_html(plan.verdict)
+            self.h_warning.visible = not inside
             self.message = "Check the prediction." + (
                 " Press Confirm to retract." if inside and self.source.can_execute else ""
             )
@@ -1019,6 +1033,18 @@ class SurgeonApp:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _warning_html(verdict: Any) -> str:
+    """The out-of-distribution warning as a red banner (HTML; the reason escaped)."""
+    import html
+
+    why = verdict.message().removeprefix("outside the training envelope: ")
+    return (
+        '<div style="background:#c92a2a;color:white;padding:8px 10px;border-radius:4px;'
+        'font-size:0.9em"><b>⚠ Outside what the model was trained on.</b><br>'
+        f"{html.escape(why)}<br><i>The robot is not armed unless you override.</i></div>"
+    )
 
 
 def check_host(host: str, allow_remote: bool) -> str:

@@ -162,9 +162,14 @@ class SurgeonPage:
                 return 0
         for button in notices.all():
             try:
-                button.click(timeout=1000)
+                button.click(timeout=1000, force=True)
                 closed += 1
             except Exception:  # noqa: BLE001 (one that closed itself meanwhile)
+                pass
+        if closed:
+            try:  # until it has slid out of the view
+                notices.first.wait_for(state="detached", timeout=5000)
+            except Exception:  # noqa: BLE001
                 pass
         return closed
 

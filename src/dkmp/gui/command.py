@@ -11,7 +11,9 @@ from __future__ import annotations
 
 import argparse
 import datetime as _dt
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -115,6 +117,10 @@ def _model_loader(args: argparse.Namespace, source, say):
     return default, "default model"
 
 
+def _interrupt(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt
+
+
 def run_gui(args: argparse.Namespace) -> int:
     """Run ``dkmp gui`` until Ctrl-C; returns the exit status (0)."""
     from dkmp.cli import UsageError
@@ -144,6 +150,10 @@ def run_gui(args: argparse.Namespace) -> int:
         stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%d-%H%M%S")
         log = DEFAULT_LOG_DIR / f"surgery-{stamp}.json"
     load, label = _model_loader(args, source, say)
+    if threading.current_thread() is threading.main_thread():
+        # A service manager's stop (SIGTERM) ends it like Ctrl-C: the robot holds, the log
+        # is saved.
+        signal.signal(signal.SIGTERM, _interrupt)
     app = SurgeonApp(
         source,
         load,

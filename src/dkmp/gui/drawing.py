@@ -15,13 +15,16 @@ from typing import Any
 import numpy as np
 
 from dkmp.errors import InputError
-from dkmp.gui.state import LANDMARK_COLORS, LANDMARK_TITLES
+from dkmp.gui.state import LANDMARK_COLORS, LANDMARK_LABELS
 from dkmp.landmarks import FEATURE_NAMES, LANDMARK_INDEX, LANDMARK_NAMES
 
 #: Width of the band around the mean: this many standard deviations.
 BAND_SIGMAS = 2.0
 #: The tube is never thinner than this radius (m), so a well-conditioned start stays visible.
 MIN_BAND_RADIUS = 0.0005
+#: Nor drawn wider than this (m): outside the training envelope the band grows to decimetres,
+#: which would fill the view (the page states the true width).
+MAX_BAND_RADIUS = 0.04
 #: Colours (RGB 0..255).
 TRAJECTORY_COLOR = (20, 90, 230)
 BAND_COLOR = (90, 160, 255)
@@ -84,6 +87,7 @@ def band_mesh(
     sigmas: float = BAND_SIGMAS,
     segments: int = 16,
     min_radius: float = MIN_BAND_RADIUS,
+    max_radius: float = np.inf,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The trajectory's uncertainty band as a closed tube mesh.
 
@@ -99,6 +103,8 @@ def band_mesh(
         Vertices per ring.
     min_radius : float
         Smallest half-width (m) of a ring.
+    max_radius : float
+        Largest half-width (m) of a ring: a wider ellipse is scaled down to it.
 
     Returns
     -------
@@ -119,6 +125,8 @@ def band_mesh(
     basis = np.stack([normal, binormal], axis=2)  # (T, 3, 2)
     across = np.swapaxes(basis, 1, 2) @ cov @ basis  # (T, 2, 2)
     root = _sqrt_psd(across) * sigmas + min_radius * np.eye(2)
+    widest = np.linalg.norm(root, ord=2, axis=(1, 2))  # the ellipse's largest half-width
+    root *= np.minimum(1.0, max_radius / np.maximum(widest, 1e-12))[:, None, None]
     theta = np.linspace(0.0, 2.0 * np.pi, segments, endpoint=False)
     circle = np.stack([np.cos(theta), np.sin(theta)], axis=0)  # (2, S)
     rings = mean[:, :, None] + basis @ (root @ circle)  # (T, 3, S)
@@ -260,7 +268,7 @@ class SceneDrawer:
 
     def landmarks(self, points: dict[str, np.ndarray | None], active: str | None) -> None:
         """A marker and a label for each landmark set; the active one is ringed."""
-        for k, name in enumerate(LANDMARK_NAMES):
+        for name in LANDMARK_NAMES:
             p = points.get(name)
             key = f"landmark/{name}"
             if p is None:
@@ -276,13 +284,14 @@ class SceneDrawer:
                     position=tuple(float(v) for v in p),
                 ),
             )
-            label = f"{k + 1} {name}: {LANDMARK_TITLES[name].lower()}"
+            label = LANDMARK_LABELS[name]
             self._put(
                 f"{key}/label",
                 self.scene.add_label(
                     f"/landmarks/{name}/label",
                     label,
-                    position=tuple(float(v) for v in p + np.array([0, 0, 2.5 * self.r])),
+                    # A child of the marker: its position is relative to the marker's.
+                    position=(0.0, 0.0, 2.5 * self.r),
                     anchor="bottom-center",
                     font_screen_scale=0.8,
                 ),
@@ -333,8 +342,8 @@ class SceneDrawer:
                     f"/features/f{arrow.index + 1}",
                     points=np.stack([arrow.start, arrow.end])[None].astype(np.float32),
                     colors=color,
-                    shaft_radius=0.18 * self.r * weight,
-                    head_radius=0.55 * self.r * weight,
+                    shaft_radius=0.45 * self.r * weight,
+                    head_radius=1.1 * self.r * weight,
                     head_length=1.6 * self.r,
                 ),
             )
@@ -346,7 +355,9 @@ class SceneDrawer:
                     f"/features/f{arrow.index + 1}/label",
                     arrow.label,
                     position=tuple(float(v) for v in where),
-                    anchor="center-left",
+                    # Beside the arrow, on the side it points to (labels of arrows from one
+                    # landmark fan out instead of piling up).
+                    anchor="center-right" if arrow.end[0] < arrow.start[0] else "center-left",
                     font_screen_scale=0.7,
                 ),
             )
@@ -374,7 +385,7 @@ class SceneDrawer:
             ),
         )
         self.drawn["prediction/mean"] = mean.copy()
-        vertices, faces = band_mesh(mean, cov)
+        vertices, faces = band_mesh(mean, cov, max_radius=MAX_BAND_RADIUS)
         self._put(
             "prediction/band",
             self.scene.add_mesh_simple(
@@ -405,10 +416,11 @@ class SceneDrawer:
             self.scene.add_icosphere(
                 "/prediction/region",
                 material=MATERIAL,
-                radius=max(float(region_radius), self.r),
+                radius=min(max(float(region_radius), self.r), MAX_BAND_RADIUS),
                 color=BAND_COLOR,
-                subdivisions=2,
+                subdivisions=1,
                 wireframe=True,
+                opacity=0.35,
                 position=tuple(float(v) for v in endpoint),
                 cast_shadow=False,
                 receive_shadow=False,
@@ -419,7 +431,7 @@ class SceneDrawer:
             self.scene.add_label(
                 "/prediction/endpoint/label",
                 "predicted endpoint",
-                position=tuple(float(v) for v in endpoint + np.array([0, 0, 2 * self.r])),
+                position=(0.0, 0.0, 2.0 * self.r),  # relative to the endpoint marker
                 anchor="bottom-center",
                 font_screen_scale=0.8,
             ),

@@ -33,8 +33,10 @@ from dkmp.errors import InputError
 
 #: Cloud points within this many pixels of the click on screen are under the cursor.
 PICK_RADIUS_PX = 6.0
-#: Points at most this far (m) behind the nearest one under the cursor are on the same surface.
-SURFACE_DEPTH = 0.003
+#: Points at most this far (m) behind the nearest one under the cursor are on the same surface:
+#: about twice the stereo cloud's depth noise at the scene's distance (a click at the edge of
+#: the gallbladder then still reaches the liver bed point just behind it that it aims at).
+SURFACE_DEPTH = 0.006
 
 
 def _vector(name: str, value: object, size: int = 3) -> np.ndarray:

@@ -32,6 +32,14 @@ LANDMARK_HINTS: dict[str, str] = {
     "next": "the tip of the dissecting instrument, where you will cut next",
     "grasp": "the centre of the grasper's tip, where it holds the gallbladder",
 }
+#: The markers' labels in the 3-D view (short: five of them share the view with the arrows).
+LANDMARK_LABELS: dict[str, str] = {
+    "start": "1 lowest point",
+    "left": "2 left end",
+    "right": "3 right end",
+    "next": "4 next point",
+    "grasp": "5 grasp",
+}
 #: Marker colours (RGB 0..255), one per landmark.
 LANDMARK_COLORS: dict[str, tuple[int, int, int]] = {
     "start": (255, 200, 0),

@@ -79,14 +79,18 @@ def direction_text(landmarks: np.ndarray, endpoint: np.ndarray) -> str:
 
 
 def verdict_text(verdict) -> str:
-    """The in-distribution score and, outside, a warning in words."""
+    """The in-distribution score against its threshold, and the failed checks (the warning
+    itself is the page's banner, :func:`dkmp.gui.app._warning_html`)."""
     if verdict.in_distribution:
         return (
             f"In distribution: score {verdict.score:.2f} within the threshold "
             f"{verdict.threshold:.2f} of the training scenes."
         )
-    return "⚠ **Outside what the model was trained on.** " + verdict.message().removeprefix(
-        "outside the training envelope: "
+    relation = "above" if verdict.score > verdict.threshold else "within"
+    failed = f"; failed checks: {', '.join(verdict.failed)}" if verdict.failed else ""
+    return (
+        f"**Out of distribution:** score {verdict.score:.2f} {relation} the threshold "
+        f"{verdict.threshold:.2f}{failed}."
     )
 
 

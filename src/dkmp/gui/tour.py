@@ -191,7 +191,10 @@ def tour(app: Any, page: SurgeonPage, shots: Path | None = None) -> dict[str, An
     report["outcome_on_page"] = outcome.stop_reason in page.text()
     report["logged_outcome"] = app.log.retractions[-1]["outcome"]
     if shots is not None:
-        page.page.get_by_text("Wrist force against the limit").scroll_into_view_if_needed()
+        # The panel scrolled so that the force profile and the outcome record show.
+        page.page.get_by_text("Wrist force against the limit").first.evaluate(
+            "element => element.scrollIntoView({block: 'start'})"
+        )
         time.sleep(1.0)  # the last frames of the motion
         page.dismiss_notices()
         page.screenshot(shots / "gui-force.png")
@@ -220,7 +223,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, required=True, help="directory for gui-*.png")
     parser.add_argument("--model", type=Path, default=None, help="default: the default model")
     parser.add_argument("--scenario", choices=("phantom", "ex-vivo"), default="phantom")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=int, default=1)
     args = parser.parse_args(argv)
 
     def load():
