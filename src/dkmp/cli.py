@@ -511,6 +511,7 @@ OTHER_COMMAND_PATHS: dict[str, tuple[dict[str, str], dict[str, str]]] = {
     "import-bag": ({"bag": "BAG", "topics": "--topics", "labels": "--labels"}, {"out": "--out"}),
     # trial checks its --model directories itself (SCENARIO=DIR); teleop appends to its --out.
     "trial": ({}, {"out": "--out"}),
+    "gui": ({"model": "--model", "scene": "--scene"}, {"log": "--log"}),
 }
 #: Seeds of those commands' options, checked against the limit of ``--seed``.
 OTHER_COMMAND_SEEDS = {"seed": "--seed", "split_seed": "--split-seed"}
@@ -753,6 +754,9 @@ def build_parser() -> _Parser:
     from dkmp.execution.trial_command import register as register_trial
 
     register_trial(sub)  # trial, teleop: MuJoCo is imported only when they run
+    from dkmp.gui.command import register as register_gui
+
+    register_gui(sub)  # viser (the gui extra) is imported only when the command runs
     for p in sub.choices.values():
         _add_debug(p)
         p.epilog = p.epilog or EPILOG

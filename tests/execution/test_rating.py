@@ -10,8 +10,6 @@ import pytest
 
 from dkmp.errors import InputError
 from dkmp.evaluation import DirectionRule
-from dkmp.execution.assisted import WatchedRobot
-from dkmp.execution.trial_command import parse_models
 from dkmp.execution.executor import Executor
 from dkmp.execution.rating import (
     DEMONSTRATOR_TENSION_N,
@@ -24,7 +22,9 @@ from dkmp.execution.trial import (
     surgery_seed,
     wilson_interval,
 )
+from dkmp.execution.trial_command import parse_models
 from dkmp.execution.trigger import AutoTrigger
+from dkmp.robot.watched import WatchedRobot
 from dkmp.scenario import safety_config
 
 from .fake_robot import FakeTissueRobot

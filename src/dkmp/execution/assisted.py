@@ -57,7 +57,7 @@ from dkmp.execution.executor import Executor, Guide
 from dkmp.execution.outcome import Outcome
 from dkmp.execution.trigger import Trigger
 from dkmp.frames import RigidTransform
-from dkmp.robot.base import Robot, RobotHealth, WrenchReading
+from dkmp.robot.watched import WatchedRobot
 from dkmp.scenario import SafetyConfig, check_scenario, safety_config
 
 if TYPE_CHECKING:
@@ -210,48 +210,6 @@ def _workspace(base_from_scene: RigidTransform, grasp: np.ndarray) -> dict[str, 
         "workspace_min": tuple(float(v) for v in base.min(axis=0)),
         "workspace_max": tuple(float(v) for v in base.max(axis=0)),
     }
-
-
-class WatchedRobot(Robot):
-    """A robot whose every control period is followed by a call of ``monitor`` (to watch the
-    scene while the executor runs; everything else is the wrapped robot's).
-
-    Parameters
-    ----------
-    robot : Robot
-    monitor : callable
-        Called with no arguments after each :meth:`step`; must not change the scene.
-    """
-
-    def __init__(self, robot: Robot, monitor: Callable[[], None]) -> None:
-        self.robot, self.monitor = robot, monitor
-        self.simulated = robot.simulated
-
-    @property
-    def control_period(self) -> float:
-        return self.robot.control_period
-
-    def time(self) -> float:
-        return self.robot.time()
-
-    def tool_pose(self) -> tuple[np.ndarray, np.ndarray]:
-        return self.robot.tool_pose()
-
-    def wrench(self) -> WrenchReading:
-        return self.robot.wrench()
-
-    def command(self, position: np.ndarray) -> None:
-        self.robot.command(position)
-
-    def step(self) -> None:
-        self.robot.step()
-        self.monitor()
-
-    def hold(self) -> None:
-        self.robot.hold()
-
-    def health(self) -> RobotHealth:
-        return self.robot.health()
 
 
 class AssistedSurgery:
@@ -425,14 +383,14 @@ class AssistedSurgery:
         trigger: Trigger,
         allow_ood: bool = False,
         confirm_timeout: float | None = None,
-        monitor: Callable[[], None] | None = None,
+        watch: Callable[[], None] | None = None,
     ) -> Outcome:
         """Run ``assistance`` on the Panda once ``trigger`` confirms (see
         :class:`dkmp.execution.executor.Executor`).  A scene outside the model's training
-        envelope is refused (nothing moves) unless ``allow_ood``.  ``monitor`` is called after
-        every control period of the motion (to watch the scene meanwhile; it must not change
-        it)."""
-        robot = self.robot if monitor is None else WatchedRobot(self.robot, monitor)
+        envelope is refused (nothing moves) unless ``allow_ood``.  ``watch`` (optional) is
+        called after every control period, in this thread, when the scene may be read (a
+        live view; :class:`dkmp.robot.watched.WatchedRobot`)."""
+        robot = self.robot if watch is None else WatchedRobot(self.robot, watch)
         executor = Executor(robot, self.safety, trigger, confirm_timeout)
         self._retraction_start = self.scene.grasper_position()
         if not assistance.in_distribution and not allow_ood:
@@ -444,12 +402,12 @@ class AssistedSurgery:
         return executor.execute(assistance.trajectory_base)
 
     def run_guide(
-        self, guide: Guide, trigger: Trigger, monitor: Callable[[], None] | None = None
+        self, guide: Guide, trigger: Trigger, watch: Callable[[], None] | None = None
     ) -> Outcome:
         """Stream ``guide`` (a teleoperator's, say) on the Panda under the scenario's safety
         configuration (:meth:`dkmp.execution.executor.Executor.run`); the retraction then
         counts as this step's for :meth:`next_step`."""
-        robot = self.robot if monitor is None else WatchedRobot(self.robot, monitor)
+        robot = self.robot if watch is None else WatchedRobot(self.robot, watch)
         self._retraction_start = self.scene.grasper_position()
         return Executor(robot, self.safety, trigger).run(guide)
 

@@ -378,7 +378,7 @@ def _one_retraction(
     def watch() -> None:
         penetration.append(scene.penetration())
 
-    outcome = surgery.execute(assistance, AutoTrigger(), allow_ood=config.allow_ood, monitor=watch)
+    outcome = surgery.execute(assistance, AutoTrigger(), allow_ood=config.allow_ood, watch=watch)
     arc_after, line_tension = tension_along_line(scene)
     tension = float(np.interp(s, arc_after, line_tension))
     positions = surgery.to_scene(outcome.positions) if len(outcome.positions) else np.zeros((0, 3))
