@@ -74,3 +74,23 @@ def test_study_command_on_given_datasets(tmp_path, capsys):
     assert str(paths["phantom"]) in summary["data"]
     assert main(argv) == 1  # kept without --force
     assert "--force" in capsys.readouterr().err
+
+
+def test_summarize_orders_training_sizes_by_value():
+    from dkmp.study import summarize
+
+    rows = [
+        {"method": m, "n_train": n, "endpoint_mm": float(n), "success_rate": 1.0}
+        for m in ("dkmp", "deepmp")
+        for n in (100, 5, 20, 5)
+    ]
+    out = summarize(rows, ("method", "n_train"))
+    assert [(e["method"], e["n_train"]) for e in out] == [
+        ("deepmp", 5),
+        ("deepmp", 20),
+        ("deepmp", 100),
+        ("dkmp", 5),
+        ("dkmp", 20),
+        ("dkmp", 100),
+    ]
+    assert out[0]["n_seeds"] == 2 and out[0]["endpoint_mm"] == 5.0

@@ -237,13 +237,18 @@ def _training_crop(ds: DemonstrationSet) -> tuple[int, int, int, int] | None:
     return deepmp_crop(ds.subset("train"), ds.metadata)[0]
 
 
+def _sort_key(key: tuple) -> tuple:
+    """Numbers by value (10 after 5, not before), other values by text."""
+    return tuple((0, v, "") if isinstance(v, int | float) else (1, 0, str(v)) for v in key)
+
+
 def summarize(rows: list[dict], keys: tuple[str, ...], metrics=("endpoint_mm", "success_rate")):
     """Mean and 95 % CI per group of ``keys``."""
     groups: dict[tuple, list[dict]] = {}
     for r in rows:
         groups.setdefault(tuple(r[k] for k in keys), []).append(r)
     out = []
-    for key, members in sorted(groups.items(), key=lambda kv: tuple(map(str, kv[0]))):
+    for key, members in sorted(groups.items(), key=lambda kv: _sort_key(kv[0])):
         entry = dict(zip(keys, key))
         entry["n_seeds"] = len(members)
         for m in metrics:

@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from dkmp.execution.assisted import trim_settling_tail
 from dkmp.gui.browser import Browser, SurgeonPage, wait_for
 from dkmp.gui.picking import nearest_point
 from dkmp.landmarks import LANDMARK_INDEX, LANDMARK_NAMES
@@ -173,8 +174,12 @@ def tour(app: Any, page: SurgeonPage, shots: Path | None = None) -> dict[str, An
     report["trajectory_error_m"] = float(np.abs(drawn - reference.mean).max())
     tool = app.source.to_scene(app.source.surgery.robot.tool_pose()[0])
     robot_path = app.drawer.drawn["prediction/robot"]
-    report["robot_path_error_m"] = float(
-        np.abs(robot_path - (reference.mean - reference.mean[0] + tool)).max()
+    # The robot pulls the mean moved to its tool, without the settling tail.
+    expected_path = trim_settling_tail(reference.mean - reference.mean[0] + tool)
+    report["robot_path_error_m"] = (
+        float(np.abs(robot_path - expected_path).max())
+        if robot_path.shape == expected_path.shape
+        else float("inf")
     )
     report["confirm_enabled"] = confirm_button().is_enabled()
     report["arrows_drawn"] = sorted(k for k in app.drawer.drawn if k.startswith("feature/"))
