@@ -223,3 +223,9 @@ def test_command_line_errors_are_one_line(tmp_path, capsys):
     assert not (tmp_path / "r.h5").exists()
     assert main(["teleop", "--keys"]) == 0
     assert "Enter: end" in capsys.readouterr().out
+
+
+def test_trial_command_default_matches_the_surgeon_config():
+    from dkmp.execution.trial_command import DEFAULT_MAX_RETRACTIONS
+
+    assert DEFAULT_MAX_RETRACTIONS == SurgeonConfig().max_retractions

@@ -17,6 +17,9 @@ from dkmp.errors import InputError
 
 #: ``--scenario`` choices of ``dkmp trial``: one scenario or both (the default).
 TRIAL_SCENARIOS = ("phantom", "ex-vivo", "both")
+#: ``SurgeonConfig().max_retractions``, repeated so that building the parser (every ``dkmp``
+#: command does) does not import the trial's simulation code (a test keeps the two equal).
+DEFAULT_MAX_RETRACTIONS = 20
 
 
 def _cores() -> int:
@@ -42,8 +45,6 @@ def _bounded(low: int, high: int):
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``trial`` and ``teleop`` subcommands to ``subparsers``."""
-    from dkmp.execution.trial import SurgeonConfig
-
     cores = _cores()
     p = subparsers.add_parser(
         "trial",
@@ -79,9 +80,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--max-retractions",
         type=_bounded(1, 200),
-        default=SurgeonConfig().max_retractions,
+        default=DEFAULT_MAX_RETRACTIONS,
         help="retractions at most per surgery, 1..200 (default "
-        f"{SurgeonConfig().max_retractions}; a gallbladder not separated by then is reported)",
+        f"{DEFAULT_MAX_RETRACTIONS}; a gallbladder not separated by then is reported)",
     )
     p.add_argument(
         "--allow-ood",
