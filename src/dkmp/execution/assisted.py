@@ -25,23 +25,39 @@ replace it, as it would on a real setup.
 
 Simplifications (stated here and in the README): between two steps the arm is placed at the new
 grasp directly (no approach motion is simulated while the tissue is released); the trajectory
-is shifted to start at the measured tool position (the robot knows where its grasper holds the
-tissue better than a click does; the predicted shape and endpoint offset are kept).
+is shifted to start where the arm's controller holds the tool (the robot knows where its
+grasper holds the tissue better than a click does; the predicted shape and endpoint offset are
+kept).  That is the controller's goal, not the measured tip: under the tissue's load the
+measured tip sits some micrometres off the goal, and a first target at the measured tip made
+the goal jump by that in one 2 ms period, which the wrist sensor read as a force kick of up to
+3 N (the tool's inertia).
+
+The trajectory's settling tail is dropped before execution (:func:`trim_settling_tail`): the
+demonstrations end with the tool held still, and the ProMP's Gaussian basis cannot follow that
+sudden stop, so the predicted mean overshoots by a few tenths of a millimetre and swings back
+over its last phases.  Streamed at the executor's speed, that back-swing is a turn of up to 80°
+within a millimetre: the tool's inertia then read as a force jump of 2-5 N on the wrist sensor
+(a ``force_spike`` fault), and the retraction vector of the continuation (the last two points)
+pointed backwards.  Only the back-swing and the slow end of the mean (slower than
+:data:`TAIL_SPEED_FRACTION` of its peak per phase; together about 0.5 mm before the endpoint)
+are dropped; the executor continues along the retraction vector beyond the end in any case.
 """
 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from dkmp.errors import InputError
-from dkmp.execution.executor import Executor
+from dkmp.execution.executor import Executor, Guide
 from dkmp.execution.outcome import Outcome
 from dkmp.execution.trigger import Trigger
 from dkmp.frames import RigidTransform
+from dkmp.robot.watched import WatchedRobot
 from dkmp.scenario import SafetyConfig, check_scenario, safety_config
 
 if TYPE_CHECKING:
@@ -56,6 +72,57 @@ DEFAULT_STEPS = 6
 #: of a retraction with room to spare, and not more than 2 cm into the liver's side.
 WORKSPACE_BELOW = (0.12, 0.12, 0.02)
 WORKSPACE_ABOVE = (0.12, 0.16, 0.16)
+#: The trajectory's end is cut where the mean moves slower than this fraction of its peak
+#: displacement per phase (see :func:`trim_settling_tail`).
+TAIL_SPEED_FRACTION = 0.25
+
+
+def trim_settling_tail(
+    trajectory: np.ndarray, speed_fraction: float = TAIL_SPEED_FRACTION
+) -> np.ndarray:
+    """The trajectory without its settling tail (see the module docstring).
+
+    Two cuts, the earlier wins: (1) at the first step after the fastest one that points
+    backwards (a negative dot product with the direction of the last step that was still
+    fast), the start of the overshoot's back-swing; (2) trailing steps shorter than
+    ``speed_fraction`` of the longest step are dropped (the slow end, where the direction of
+    a step is the basis functions' ringing rather than the retraction's).
+
+    Parameters
+    ----------
+    trajectory : ndarray, shape (T, 3)
+        Points at equally spaced phases (the ProMP mean).
+    speed_fraction : float
+        Threshold of cut (2), as a fraction of the longest step.
+
+    Returns
+    -------
+    ndarray, shape (K, 3)
+        The first ``K`` points (``2 <= K <= T``); the trajectory itself if it does not move.
+    """
+    points = np.asarray(trajectory, float)
+    if points.ndim != 2 or points.shape[1] != 3 or len(points) < 2:
+        raise InputError(f"trajectory: expected shape (T, 3) with T >= 2, got {points.shape}")
+    deltas = np.diff(points, axis=0)
+    steps = np.linalg.norm(deltas, axis=1)
+    peak_index = int(np.argmax(steps))
+    peak = float(steps[peak_index])
+    if not peak > 0:
+        return points.copy()
+    fast = steps >= speed_fraction * peak
+    # (1) the back-swing: step j goes from point j to j + 1, so the points up to j stay.
+    end = len(points) - 1
+    reference = deltas[peak_index]
+    for j in range(peak_index + 1, len(deltas)):
+        if float(deltas[j] @ reference) < 0.0:
+            end = j
+            break
+        if fast[j]:
+            reference = deltas[j]
+    # (2) the slow end of what is left.
+    kept = np.flatnonzero(fast[:end])
+    end = min(end, int(kept[-1]) + 1) if kept.size else end
+    return points[: max(2, end + 1)].copy()
 
 
 @dataclass(frozen=True, eq=False)
@@ -96,9 +163,10 @@ class Assistance:
         The clicked landmarks (scene frame).
     prediction : Prediction
         DKMP's output for them (scene frame; its mean starts at the clicked grasp).
-    trajectory_scene : ndarray, shape (T, 3)
-        The mean trajectory shifted to start at the tool (scene frame).
-    trajectory_base : ndarray, shape (T, 3)
+    trajectory_scene : ndarray, shape (K, 3)
+        The mean trajectory shifted to start at the tool, its settling tail dropped
+        (:func:`trim_settling_tail`; scene frame).
+    trajectory_base : ndarray, shape (K, 3)
         The same in the robot's base frame: what the executor runs.
     predict_seconds : float
         Wall time of the prediction (features, network, ProMP, envelope check).
@@ -162,6 +230,8 @@ class AssistedSurgery:
         Defaults to the scenario's, with a workspace box around the first grasp.
     start_progress : float, optional
         Dissection progress at the start (default: drawn).
+    specimen : str, optional
+        The specimen operated on (default: the drawn surgery's, the scenario's first).
     """
 
     def __init__(
@@ -172,6 +242,7 @@ class AssistedSurgery:
         calibration: RigidTransform | None = None,
         safety: SafetyConfig | None = None,
         start_progress: float | None = None,
+        specimen: str | None = None,
     ) -> None:
         from dataclasses import replace
 
@@ -194,6 +265,10 @@ class AssistedSurgery:
         plan = replace(plan, steps=tuple(step_plans[:steps]))
         if start_progress is not None:
             plan = replace(plan, start_progress=float(start_progress))
+        if specimen is not None:
+            from dkmp.sim.anatomy import get_anatomy
+
+            plan = replace(plan, specimen=get_anatomy(scenario, specimen).name)
         self.plan, self.scenario, self.seed = plan, scenario, seed
         self.click_scale = get_profile(plan.operator).click_scale
         base = [seed, scenario_salt(scenario, ASSIST_STREAM), 1]
@@ -286,9 +361,9 @@ class AssistedSurgery:
         t0 = time.perf_counter()
         prediction = policy.predict(points)
         seconds = time.perf_counter() - t0
-        tool_scene = self.base_from_scene.inverse().apply(self.robot.tool_pose()[0])
+        tool_scene = self.base_from_scene.inverse().apply(self.held_position())
         mean = np.asarray(prediction.mean)
-        trajectory = mean - mean[0] + tool_scene
+        trajectory = trim_settling_tail(mean - mean[0] + tool_scene)
         return Assistance(
             landmarks=points,
             prediction=prediction,
@@ -297,17 +372,26 @@ class AssistedSurgery:
             predict_seconds=seconds,
         )
 
+    def held_position(self) -> np.ndarray:
+        """Where the arm's controller holds the tool now (base frame, (3,)): its goal, which
+        the measured tip follows within micrometres (see the module docstring)."""
+        return self.robot.to_base(self.robot.panda.goal()[0])
+
     def execute(
         self,
         assistance: Assistance,
         trigger: Trigger,
         allow_ood: bool = False,
         confirm_timeout: float | None = None,
+        watch: Callable[[], None] | None = None,
     ) -> Outcome:
         """Run ``assistance`` on the Panda once ``trigger`` confirms (see
         :class:`dkmp.execution.executor.Executor`).  A scene outside the model's training
-        envelope is refused (nothing moves) unless ``allow_ood``."""
-        executor = Executor(self.robot, self.safety, trigger, confirm_timeout)
+        envelope is refused (nothing moves) unless ``allow_ood``.  ``watch`` (optional) is
+        called after every control period, in this thread, when the scene may be read (a
+        live view; :class:`dkmp.robot.watched.WatchedRobot`)."""
+        robot = self.robot if watch is None else WatchedRobot(self.robot, watch)
+        executor = Executor(robot, self.safety, trigger, confirm_timeout)
         self._retraction_start = self.scene.grasper_position()
         if not assistance.in_distribution and not allow_ood:
             return executor.refuse(
@@ -317,21 +401,37 @@ class AssistedSurgery:
             )
         return executor.execute(assistance.trajectory_base)
 
+    def run_guide(
+        self, guide: Guide, trigger: Trigger, watch: Callable[[], None] | None = None
+    ) -> Outcome:
+        """Stream ``guide`` (a teleoperator's, say) on the Panda under the scenario's safety
+        configuration (:meth:`dkmp.execution.executor.Executor.run`); the retraction then
+        counts as this step's for :meth:`next_step`."""
+        robot = self.robot if watch is None else WatchedRobot(self.robot, watch)
+        self._retraction_start = self.scene.grasper_position()
+        return Executor(robot, self.safety, trigger).run(guide)
+
     def to_scene(self, points: np.ndarray) -> np.ndarray:
         """Base-frame points (..., 3) in the scene frame."""
         return self.base_from_scene.inverse().apply(points, frame="base")
 
-    def cut(self) -> dict[str, Any]:
-        """The surgeon cuts at the next dissection point while the tissue is held; returns the
-        force before and after (N) and the released attachment vertices."""
+    def cut(self, s: float | None = None) -> dict[str, Any]:
+        """The surgeon cuts at ``s`` (0..1 along the line; default the next dissection point)
+        while the tissue is held; returns the force before and after (N), the released
+        attachment vertices, the progress after it and the simulation time of the cut (s)."""
+        from dkmp._validate import check_real
         from dkmp.sim.surgery import CUT_HOLD_TIME
 
+        where = None if s is None else check_real("s", s, 0.0, 1.0)
         step = self.plan.steps[min(self.step, self.steps_planned - 1)]
         before = float(np.linalg.norm(self.scene.tissue_force()))
-        released = self.scene.cut(half_width=step.cut_half_width)
+        at = self.scene.time
+        released = self.scene.cut(where, half_width=step.cut_half_width)
         self.scene.settle(CUT_HOLD_TIME)
         after = float(np.linalg.norm(self.scene.tissue_force()))
         return {
+            "time_s": at,
+            "s": float(self.scene.next_s if where is None else where),
             "force_before_cut_N": before,
             "force_after_cut_N": after,
             "cut_vertices": [int(v) for v in released],
