@@ -11,6 +11,7 @@ import argparse
 import contextlib
 import functools
 import json
+import math
 import os
 import sys
 import time
@@ -25,13 +26,15 @@ from dkmp.errors import DatasetError, DkmpError, InputError, ModelFileError
 EXIT_OK = 0
 EXIT_FAILURE = 1  # a bad input file or value, or a failure while running
 EXIT_USAGE = 2  # a bad command-line argument (argparse's own status)
-EXIT_OOD = 3  # predict: refused, the scene lies outside the model's training envelope
+EXIT_OOD = 3  # predict: refused, the scene lies outside the model's training envelope (or,
+# with --propose, a proposed landmark is below the confidence threshold)
 EXIT_INTERRUPTED = 130  # Ctrl-C, as a shell reports SIGINT
 EXIT_STATUS = {
     EXIT_OK: "done",
     EXIT_FAILURE: "bad input file or value, or a failure while running",
     EXIT_USAGE: "bad command-line argument",
-    EXIT_OOD: "refused: the scene lies outside what the model was trained on (--allow-ood)",
+    EXIT_OOD: "refused: the scene lies outside what the model was trained on (--allow-ood), "
+    "or a proposed landmark is below the confidence threshold (--accept-low-confidence)",
     EXIT_INTERRUPTED: "interrupted",
 }
 
@@ -91,7 +94,25 @@ def bounded_int(low: int, high: int, multiple_of: int = 1) -> Callable[[str], in
     return parse
 
 
+def bounded_float(low: float, high: float) -> Callable[[str], float]:
+    """An argparse type: a finite number in ``low..high`` (both included)."""
+
+    def parse(text: str) -> float:
+        shown = text if len(text) <= 24 else text[:20] + "..."
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number, got {shown!r}") from None
+        if not (math.isfinite(value) and low <= value <= high):
+            raise argparse.ArgumentTypeError(f"expected a number from {low} to {high}, got {shown}")
+        return value
+
+    parse.__name__ = "number"
+    return parse
+
+
 seed_type = bounded_int(0, SEED_MAX)
+unit_interval = bounded_float(0.0, 1.0)  # a confidence, a fraction
 
 
 def path_type(text: str) -> Path:
@@ -186,13 +207,14 @@ def _about(option: str, path: Path) -> Iterator[None]:
         raise
 
 
-def _read_data(option: str, path: Path):
-    """The dataset at ``path``, light (no images or point clouds); errors name ``option``."""
+def _read_data(option: str, path: Path, heavy: bool = False):
+    """The dataset at ``path``, light (no images or point clouds) unless ``heavy``; errors name
+    ``option``."""
     from dkmp.data import read_dataset
 
     try:
         with _about(option, path):
-            return read_dataset(path, images=False, point_clouds=False)
+            return read_dataset(path, images=heavy, point_clouds=heavy)
     except OSError as exc:
         raise DatasetError(f"{option} {path}: cannot read it ({exc.strerror or exc})") from exc
     except (ValueError, TypeError, KeyError, IndexError, OverflowError, RecursionError) as exc:
@@ -392,23 +414,28 @@ def _proposed_landmarks(args: argparse.Namespace, scene: Path):
         with _about("--cloud", scene):
             cloud, labels, camera = load_cloud_npz(scene)
             return proposer.propose(cloud, labels, camera)
-    from dkmp.data import read_dataset
     from dkmp.proposal_eval import camera_from_metadata, scene_labels
 
-    try:
-        with _about("--scene", scene):
-            dataset = read_dataset(scene)
-    except OSError as exc:
-        raise DatasetError(f"--scene {scene}: cannot read it ({exc.strerror or exc})") from exc
+    dataset = _read_data("--scene", scene, heavy=True)
     n = len(dataset)
     if not args.demo < n:
         raise InputError(
             f"--demo {args.demo}: {scene} holds {n} demonstrations (indices 0..{n - 1})"
         )
     demo = dataset.demos[args.demo]
+    where = f"--scene {scene}"
+    if demo.point_cloud.shape[0] == 0:
+        raise InputError(f"{where}: demonstration {args.demo} has no point cloud to propose from")
     with _about("--scene", scene):
         camera = camera_from_metadata(dataset.metadata)
-        return proposer.propose(demo.point_cloud, scene_labels(demo), camera)
+    labels = scene_labels(demo)
+    if labels is not None and camera is None:
+        raise InputError(
+            f"{where}: the metadata has no 'camera' (as dkmp simulate writes it) to map "
+            f"demonstration {args.demo}'s segmentation onto its point cloud"
+        )
+    with _about("--scene", scene):
+        return proposer.propose(demo.point_cloud, labels, camera)
 
 
 def cmd_predict(args: argparse.Namespace) -> int:
@@ -439,6 +466,12 @@ def cmd_predict(args: argparse.Namespace) -> int:
                 landmarks = proposal.as_landmarks()
             except InputError as exc:
                 reason = f"the proposed landmarks are not valid ({exc})"
+        if reason is None and low:
+            _say(
+                args,
+                f"warning: predicting with {', '.join(low)} below the confidence threshold "
+                f"{proposal.threshold:.2f} (--accept-low-confidence)",
+            )
         if reason is not None:
             print(
                 f"dkmp predict: refused (exit 3): {reason}; click these landmarks and pass "

@@ -165,7 +165,7 @@ class Proposal:
         Confidence below which a landmark is left to the surgeon.
     labels_from : str
         Where the point labels came from (``"point labels"``, ``"segmentation image"``,
-        ``"colour segmenter"``, ``"none"``).
+        ``"segmenter"``, ``"none"``).
     proposer : str
         Which proposer made it.
     """
@@ -324,10 +324,12 @@ class LandmarkProposer(Protocol):
         self,
         cloud: np.ndarray,
         segmentation_labels: np.ndarray | None = None,
-        camera: Camera | None = None,
+        camera: Camera | Viewpoint | None = None,
     ) -> Proposal:
         """Parameters: the cloud (P, 6) (x, y, z in m; r, g, b in 0..1), labels per point (P,)
-        or a segmentation image (h, w) with the camera that took it, and the camera."""
+        or a segmentation image (h, w) with the (full) camera that took it, and the camera --
+        a :class:`Camera`, a :class:`Viewpoint` (its position only, as a ``--cloud`` .npz
+        gives it) or None (lines of sight straight down)."""
         ...
 
 
@@ -543,12 +545,22 @@ class _View:
     """Lines of sight: from the camera's centre, or straight down when no camera is known
     (a camera above the scene, as every laparoscope and the paper's ZED2 are)."""
 
-    def __init__(self, camera: Camera | None) -> None:
+    def __init__(self, camera: Camera | Viewpoint | None) -> None:
         self.origin = None
         if camera is not None:
-            origin = np.asarray(camera.position, dtype=float)
+            if not hasattr(camera, "position"):
+                raise InputError(
+                    "camera: expected a Camera or a Viewpoint (an object with a position), got "
+                    f"{type(camera).__name__}"
+                )
+            try:
+                origin = np.asarray(camera.position, dtype=float)
+            except (TypeError, ValueError):
+                origin = np.full(1, np.nan)
             if origin.shape != (3,) or not np.isfinite(origin).all():
-                raise InputError(f"camera: position must be 3 finite numbers, got {origin!r}")
+                raise InputError(
+                    f"camera: position must be 3 finite numbers, got {camera.position!r}"
+                )
             self.origin = origin
 
     def direction(self, points: np.ndarray) -> np.ndarray:
@@ -785,7 +797,8 @@ class GeometricProposer:
     ids : SegmentationIds
         Which label is which structure.
     segmenter : PointSegmenter, optional
-        Labels the points when the scene comes without labels (e.g. :class:`ColourSegmenter`).
+        Labels the points when the scene comes without labels (a learned segmenter; none
+        ships with dkmp).
     threshold : float
         Confidence below which a landmark is left to the surgeon.
     """
@@ -812,7 +825,10 @@ class GeometricProposer:
     # -- labels -------------------------------------------------------------------------------
 
     def labels_for(
-        self, cloud: np.ndarray, segmentation_labels: np.ndarray | None, camera: Camera | None
+        self,
+        cloud: np.ndarray,
+        segmentation_labels: np.ndarray | None,
+        camera: Camera | Viewpoint | None,
     ) -> tuple[np.ndarray | None, str]:
         """Per-point labels (P,) and where they came from (see :attr:`Proposal.labels_from`)."""
         if segmentation_labels is not None:
@@ -843,7 +859,7 @@ class GeometricProposer:
                     f"segmenter: returned labels of shape {labels.shape} for {cloud.shape[0]} "
                     "points"
                 )
-            return labels.astype(np.int64), "colour segmenter"
+            return labels.astype(np.int64), "segmenter"
         return None, "none"
 
     # -- the proposal -------------------------------------------------------------------------
@@ -852,7 +868,7 @@ class GeometricProposer:
         self,
         cloud: np.ndarray,
         segmentation_labels: np.ndarray | None = None,
-        camera: Camera | None = None,
+        camera: Camera | Viewpoint | None = None,
         *,
         known: Mapping[str, Sequence[float]] | None = None,
     ) -> Proposal:
@@ -866,8 +882,10 @@ class GeometricProposer:
             A label per point, or a segmentation image (then ``camera`` is needed); with
             neither, the proposer's segmenter labels the points, and without one every
             landmark is left to the surgeon (confidence 0).
-        camera : Camera, optional
-            Lines of sight start at its position (straight down without one).
+        camera : Camera or Viewpoint, optional
+            Lines of sight start at its position (straight down without one). A
+            :class:`Viewpoint` (the position alone, as a ``--cloud`` .npz stores it) is enough
+            with labels per point; a segmentation image needs a full :class:`Camera`.
         known : mapping of str to 3 floats, optional
             Landmarks already known for this scene, taken as they are with confidence 1 --
             typically ``{"start": p}``, the start confirmed at an earlier retraction of the
@@ -1280,7 +1298,7 @@ def _check_on_line(
 def propose_landmarks(
     observation_cloud: np.ndarray,
     labels: np.ndarray | None = None,
-    camera: Camera | None = None,
+    camera: Camera | Viewpoint | None = None,
     *,
     proposer: LandmarkProposer | None = None,
     known: Mapping[str, Sequence[float]] | None = None,
@@ -1295,8 +1313,9 @@ def propose_landmarks(
     labels : array_like of int, shape (P,) or (h, w), optional
         Labels per point (e.g. from :func:`dkmp.sim.camera.point_cloud`) or the segmentation
         image with ``camera``.
-    camera : Camera, optional
-        The camera that measured the cloud (e.g. :class:`dkmp.sim.camera.CameraConfig`).
+    camera : Camera or Viewpoint, optional
+        The camera that measured the cloud (e.g. :class:`dkmp.sim.camera.CameraConfig`), or
+        only its position (:class:`Viewpoint`).
     proposer : LandmarkProposer, optional
         Default: a :class:`GeometricProposer` with the simulator's ids and tool sizes.
     known : mapping, optional

@@ -21,7 +21,7 @@ Usage::
 
 The simulated scene's camera is read from the dataset's metadata (``metadata["camera"]``, as
 ``dkmp simulate`` writes it); a dataset without it has no way to map its segmentation onto the
-cloud, and every landmark is left to the surgeon.
+cloud and is refused with an error.
 """
 
 from __future__ import annotations
@@ -336,6 +336,11 @@ def evaluate(
     if any(d.point_cloud.shape[0] == 0 for d in demos):
         raise DatasetError("the point clouds were not read (read_dataset(point_clouds=True))")
     camera = camera_from_metadata(dataset.metadata)
+    if camera is None and any(scene_labels(d) is not None for d in demos):
+        raise DatasetError(
+            "the metadata has no 'camera' (as dkmp simulate writes it) to map the "
+            "segmentation images onto the point clouds"
+        )
     run = run_proposer(demos, camera, proposer)
     scenario = demos[0].scenario
     corr = corrections(run.proposals)
