@@ -21,10 +21,10 @@ to which structure: labels with the simulator's object ids (:class:`Segmentation
 * or, for a scene without labels, from a :class:`PointSegmenter` given to the proposer (a
   learned segmenter plugs in there; a learned landmark detector replaces the whole proposer
   behind :class:`LandmarkProposer`). Without labels and without a segmenter every landmark is
-  left to the surgeon: colour alone does not separate the structures well enough (a per-class
-  Gaussian colour model fitted on simulated scenes found 23-33 % of the dissection line's points
-  on the phantom, whose line, tray and latex are all pale, and 70 % ex vivo, and mixed the two
-  tool tips, which have the same metal).
+  left to the surgeon: colour alone does not separate the structures well enough (in a trial
+  during development, not kept in the package, a per-class Gaussian colour model found only a
+  part of the phantom's dissection line, whose line, tray and latex are all pale, and mixed the
+  two tool tips, which have the same metal).
 
 From the labelled points it estimates, in the scene frame of :mod:`dkmp.landmarks` (x lateral,
 +x towards the right end of the dissection line; y cranial; z ventral):
