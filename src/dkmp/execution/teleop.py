@@ -9,13 +9,16 @@ simulated datasets), and appended to the output file one atomic commit at a time
 (:class:`dkmp.data.append.DatasetAppender`).
 
 The operator speaks in *actions* (:data:`ACTIONS`), from the keyboard (:data:`KEYS`, a
-terminal in cbreak mode) or from a script (:func:`parse_script`: one action per line, for
-tests and for replaying a session).  While a retraction runs, the motion actions change the
-grasper's commanded velocity in the scene frame (x to the patient's left/right, y cranial,
-z ventral) in steps of ``speed_step``; the velocity follows within the scenario's acceleration
-and speed limits, and the force-limited executor (:meth:`dkmp.execution.executor.Executor.run`,
-the one safety code of demonstrations and assistance) streams it: at the force limit the
-retraction stops and is saved; a fault discards it.
+terminal in cbreak mode), from a gamepad (:class:`dkmp.execution.gamepad.GamepadInput`) or
+from a script (:func:`parse_script`: one action per line, for tests and for replaying a
+session).  While a retraction runs, the motion actions change the grasper's commanded velocity
+in the scene frame (x to the patient's left/right, y cranial, z ventral) in steps of
+``speed_step``; a gamepad's sticks instead set it continuously (the :data:`VELOCITY` command:
+a fraction of the speed limit, proportional to the deflection).  The velocity follows within
+the scenario's acceleration and speed limits, and the force-limited executor
+(:meth:`dkmp.execution.executor.Executor.run`, the one safety code of demonstrations and
+assistance) streams it: at the force limit the retraction stops and is saved; a fault discards
+it.
 
 A session: choose the next dissection point (``point-left``/``-middle``/``-right`` draw one in
 that third of the line, ``point-prev``/``point-next`` move it by 5 % of the line), ``start`` a
@@ -96,14 +99,23 @@ MOTION: dict[str, tuple[float, float, float]] = {
 }
 #: Recording rate of the demonstrations (Hz), as the simulated datasets'.
 SAMPLE_RATE = 25.0
+#: The continuous velocity command of a gamepad (not a script action): ``Command(VELOCITY,
+#: velocity=(x, y, z))`` sets the commanded velocity to that fraction of the guide's speed
+#: limit, in the scene frame (a vector longer than 1 is shortened to 1).
+VELOCITY = "velocity"
+#: Actions the session acts on outside the guide: a source hands out none after one of them in
+#: the same poll, so that the commands after it reach the retraction it starts (or not).
+SESSION_ACTIONS = frozenset({"start", "end", "discard", "regrasp", "cut", "quit"})
 
 
 @dataclass(frozen=True)
 class Command:
-    """One action, with its argument (seconds for ``wait``)."""
+    """One action, with its argument (seconds for ``wait``; the velocity fraction for
+    :data:`VELOCITY`)."""
 
     action: str
     seconds: float = 0.0
+    velocity: tuple[float, float, float] | None = None
 
 
 def parse_script(lines: Iterable[str], where: str = "script") -> list[Command]:
@@ -145,6 +157,7 @@ class ScriptInput:
     back until that much simulation time has passed."""
 
     interactive = False
+    name = "script"
 
     def __init__(self, commands: Iterable[Command]) -> None:
         self.commands = deque(commands)
@@ -163,7 +176,7 @@ class ScriptInput:
                 self._until = now + command.seconds
                 continue
             out.append(command)
-            if command.action in ("start", "end", "discard", "regrasp", "cut", "quit"):
+            if command.action in SESSION_ACTIONS:
                 break  # let the session act on it before reading on
         return out
 
@@ -184,6 +197,7 @@ class KeyboardInput:
 
     interactive = True
     exhausted = False
+    name = "keyboard"
 
     def __init__(self, stream=None) -> None:
         import termios
@@ -224,7 +238,8 @@ class TeleopGuide:
     max_speed, max_acceleration : float
         m/s and m/s²; the speed stays 5 % below ``max_speed``.
     speed_step : float
-        Velocity change (m/s) of one motion action.
+        Velocity change (m/s) of one motion action (a :data:`VELOCITY` command sets the velocity
+        instead, as a fraction of the speed limit).
     """
 
     end_reason = "goal_reached"
@@ -258,6 +273,12 @@ class TeleopGuide:
                 speed = float(np.linalg.norm(self.wanted))
                 if speed > self.max_speed:
                     self.wanted *= self.max_speed / speed
+            elif command.action == VELOCITY:
+                fraction = np.asarray(command.velocity, float)
+                norm = float(np.linalg.norm(fraction))
+                if not np.isfinite(norm):
+                    fraction, norm = np.zeros(3), 0.0
+                self.wanted = self.max_speed * (fraction / max(norm, 1.0))
             elif command.action == "stop":
                 self.wanted = np.zeros(3)
             elif command.action in ("end", "discard", "quit"):
@@ -285,7 +306,8 @@ class TeleopSession:
     scenario : str
     out : path-like
         Dataset file the demonstrations are appended to (created if missing).
-    source : ScriptInput or KeyboardInput
+    source : ScriptInput, KeyboardInput or GamepadInput
+        Polled for commands (``poll(now)``, ``interactive``, ``exhausted``, ``name``).
     seed : int
         Draws the surgery (specimen placement, grasps, lighting, the clicks).
     view : callable, optional
@@ -482,7 +504,9 @@ class TeleopSession:
         extra = {
             **state,
             "teleoperated": True,
-            "input": "keyboard" if self.source.interactive else "script",
+            "input": getattr(
+                self.source, "name", "keyboard" if self.source.interactive else "script"
+            ),
             "stop_reason": outcome.stop_reason,
             "force_limit": surgery.safety.force_limit,
             "landmarks_clicked": bool(clicked_ok),

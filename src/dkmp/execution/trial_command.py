@@ -43,6 +43,33 @@ def _bounded(low: int, high: int):
     return parse
 
 
+class _KeepTables(argparse.HelpFormatter):
+    """Reflows the description paragraph by paragraph, and keeps a paragraph whose lines start
+    with two spaces (a table) as it is written."""
+
+    def _fill_text(self, text: str, width: int, indent: str) -> str:
+        paragraphs = []
+        for paragraph in text.split("\n\n"):
+            if paragraph.startswith("  "):
+                paragraphs.append("\n".join(indent + line for line in paragraph.splitlines()))
+            else:
+                paragraphs.append(super()._fill_text(paragraph, width, indent))
+        return "\n\n".join(paragraphs)
+
+
+def _table(rows: list[tuple[str, str]], width: int = 78) -> str:
+    """Two columns, the second wrapped, each line indented by two spaces."""
+    import textwrap
+
+    left = max(len(a) for a, _ in rows) + 2
+    lines = []
+    for a, b in rows:
+        wrapped = textwrap.wrap(b, max(20, width - left - 2), break_on_hyphens=False) or [""]
+        lines.append(f"  {a:<{left}}{wrapped[0]}")
+        lines += [f"  {'':<{left}}{more}" for more in wrapped[1:]]
+    return "\n".join(lines)
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``trial`` and ``teleop`` subcommands to ``subparsers``."""
     cores = _cores()
@@ -107,25 +134,42 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.set_defaults(func=run_trial_command)
 
+    from dkmp.execution.gamepad import mapping_rows  # the standard library and numpy only
+
     p = subparsers.add_parser(
         "teleop",
-        help="record demonstrations by driving the simulated Panda (keyboard or script)",
+        help="record demonstrations by driving the simulated Panda (keyboard, gamepad or script)",
         description="Drive the simulated Panda that holds the gallbladder in a simulated "
         "surgery and record each retraction as a demonstration (with the image and point cloud "
         "at its start and the clicked landmarks) appended to FILE.h5, one atomic commit per "
         "demonstration (an interrupted session loses at most the current one). The file is "
-        "created if missing; train on it after 'dkmp split'. Keys: see --keys.",
+        "created if missing; train on it after 'dkmp split'. Input: the keyboard (keys: see "
+        "--keys), a gamepad (--gamepad) or a script (--script).\n\n"
+        "The gamepad (Xbox / PlayStation labels, the kernel's code):\n\n" + _table(mapping_rows()),
+        formatter_class=_KeepTables,
     )
     p.add_argument("--scenario", choices=("phantom", "ex-vivo"), help="required")
     p.add_argument(
         "--out", type=Path, metavar="FILE.h5", help="dataset file to append to (required)"
     )
-    p.add_argument(
+    source = p.add_mutually_exclusive_group()
+    source.add_argument(
         "--script",
         type=Path,
         default=None,
         help="read the actions from a file, one per line ('start', 'up', 'wait 1.5', 'end', "
         "...; see --keys) instead of the keyboard",
+    )
+    source.add_argument(
+        "--gamepad",
+        nargs="?",
+        const="",
+        default=None,
+        metavar="NAME_OR_PATH",
+        help="drive with a gamepad (a Linux input device) instead of the keyboard: the first "
+        "gamepad of /proc/bus/input/devices, the device whose name contains NAME, or the "
+        "event node /dev/input/eventN; the sticks and triggers set the velocity, "
+        "proportional to their deflection, the buttons act (mapping above and in --keys)",
     )
     p.add_argument(
         "--view",
@@ -282,10 +326,13 @@ def run_trial_command(args: argparse.Namespace) -> int:
 def run_teleop_command(args: argparse.Namespace) -> int:
     """Run ``dkmp teleop``; returns the exit status (0). Raises DkmpError on bad input."""
     from dkmp.execution import teleop
+    from dkmp.execution.gamepad import GamepadInput
+    from dkmp.execution.gamepad import mapping_help as gamepad_mapping
 
     if args.keys:
         print("keys: " + teleop.key_help())
         print("actions: " + "; ".join(f"{k}: {v}" for k, v in teleop.ACTIONS.items()))
+        print("gamepad: " + gamepad_mapping())
         return 0
     for option, value in (("--scenario", args.scenario), ("--out", args.out)):
         if value is None:
@@ -308,8 +355,14 @@ def run_teleop_command(args: argparse.Namespace) -> int:
         has_display = bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
         view_kind = "window" if has_display else "png"
     os.environ.setdefault("MUJOCO_GL", "egl")
-    # The keyboard first (it fails without a terminal), put back whatever happens next.
-    source = teleop.ScriptInput(script) if script is not None else teleop.KeyboardInput()
+    # The input first (the keyboard fails without a terminal, the gamepad without a device),
+    # put back or closed whatever happens next.
+    if script is not None:
+        source = teleop.ScriptInput(script)
+    elif args.gamepad is not None:
+        source = GamepadInput.open(args.gamepad)
+    else:
+        source = teleop.KeyboardInput()
     try:
         if view_kind == "window":
             view = teleop.window_view()
@@ -319,7 +372,11 @@ def run_teleop_command(args: argparse.Namespace) -> int:
             print(f"dkmp teleop: the camera's view is in {folder / 'view.png'}", file=sys.stderr)
         else:
             view = teleop.text_view()
-        if source.interactive:
+        if isinstance(source, GamepadInput):
+            print(
+                f"dkmp teleop: gamepad {source.device_name}: {gamepad_mapping()}", file=sys.stderr
+            )
+        elif source.interactive:
             print("dkmp teleop: " + teleop.key_help(), file=sys.stderr)
         session = teleop.TeleopSession(
             args.scenario,
@@ -335,6 +392,8 @@ def run_teleop_command(args: argparse.Namespace) -> int:
         close = getattr(source, "close", None)
         if close is not None:
             close()
+    if getattr(source, "gone", False):
+        print("dkmp teleop: the gamepad was disconnected; the session ended", file=sys.stderr)
     print(
         f"recorded {len(saved)} demonstrations ({session.discarded} discarded) → {out} "
         f"({len(session.writer)} in the file)"

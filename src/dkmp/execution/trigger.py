@@ -21,13 +21,13 @@ import enum
 import json
 import os
 import select
-import struct
 import sys
 import threading
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 
 from dkmp.errors import InputError
+from dkmp.execution.input_events import EV_KEY, EventReader, find_input_device
 
 
 class TriggerState(enum.Enum):
@@ -239,47 +239,6 @@ class KeyTrigger(Trigger):
             self._restore = None
 
 
-#: ``struct input_event`` of the Linux input subsystem on 64-bit systems: timeval (two longs),
-#: type, code (unsigned short) and value (int).
-_INPUT_EVENT = struct.Struct("llHHi")
-_EV_KEY = 0x01
-
-
-def find_input_device(name: str, devices: str = "/proc/bus/input/devices") -> Path:
-    """The ``/dev/input/eventN`` of the input device whose name contains ``name``."""
-    try:
-        text = Path(devices).read_text()
-    except OSError as exc:
-        raise InputError(f"pedal: cannot list input devices ({exc})") from None
-    found = []
-    for block in text.split("\n\n"):
-        dev_name = next(
-            (
-                ln.split("=", 1)[1].strip('"')
-                for ln in block.splitlines()
-                if ln.startswith("N: Name=")
-            ),
-            "",
-        )
-        handlers = next(
-            (
-                ln.split("=", 1)[1].split()
-                for ln in block.splitlines()
-                if ln.startswith("H: Handlers=")
-            ),
-            [],
-        )
-        events = [h for h in handlers if h.startswith("event")]
-        if name.lower() in dev_name.lower() and events:
-            found.append((dev_name, Path("/dev/input") / events[0]))
-    if not found:
-        raise InputError(f"pedal: no input device named like {name!r} (see {devices})")
-    if len(found) > 1:
-        names = ", ".join(n for n, _ in found)
-        raise InputError(f"pedal: {name!r} matches several devices ({names}); be more precise")
-    return found[0][1]
-
-
 class PedalTrigger(Trigger):
     """A USB foot pedal read as a Linux input device: pressed confirms, released stops.
 
@@ -305,10 +264,7 @@ class PedalTrigger(Trigger):
         if (device is None) == (name is None):
             raise InputError("pedal: give either the input device or its name")
         path = Path(device) if device is not None else find_input_device(name)
-        try:
-            self._fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)
-        except OSError as exc:
-            raise InputError(f"pedal: cannot open {path} ({exc})") from None
+        self._reader = EventReader(path, what="pedal")
         self.device = path
         self._key = key_code
         self._closing = threading.Event()
@@ -316,27 +272,13 @@ class PedalTrigger(Trigger):
         self._thread.start()
 
     def _read(self) -> None:
-        size = _INPUT_EVENT.size
-        buffer = b""
         while not self._closing.is_set():
-            ready, _, _ = select.select([self._fd], [], [], 0.05)
-            if not ready:
-                continue
-            try:
-                chunk = os.read(self._fd, size * 16)
-            except BlockingIOError:
-                continue
-            except OSError:  # unplugged: a pedal that is gone cannot be held
+            events = self._reader.read(timeout=0.05)
+            if events is None:  # unplugged: a pedal that is gone cannot be held
                 self._set(TriggerState.STOPPED)
                 return
-            if not chunk:
-                self._set(TriggerState.STOPPED)
-                return
-            buffer += chunk
-            while len(buffer) >= size:
-                _, _, kind, code, value = _INPUT_EVENT.unpack(buffer[:size])
-                buffer = buffer[size:]
-                if kind != _EV_KEY or (self._key is not None and code != self._key):
+            for kind, code, value in events:
+                if kind != EV_KEY or (self._key is not None and code != self._key):
                     continue
                 if value == 1:  # key down
                     self._set(TriggerState.CONFIRMED)
@@ -347,10 +289,7 @@ class PedalTrigger(Trigger):
     def close(self) -> None:
         self._closing.set()
         self._thread.join(timeout=1)
-        try:
-            os.close(self._fd)
-        except OSError:
-            pass
+        self._reader.close()
 
 
 def make_trigger(kind: str, *, port: int = 0, pedal: str | None = None) -> Trigger:
