@@ -725,7 +725,13 @@ def _pm(mean: float, half: float | None, scale: float = 1.0, digits: int = 1) ->
 
 
 def _rate(e: dict[str, Any]) -> str:
-    return _pm(e["success_rate"], e["success_rate_ci95"], 100, 0) + " %"
+    """A success rate in %, ± its interval; an interval that leaves 0..100 % (few repetitions)
+    is shown as its range clipped to 0..100 instead."""
+    rate, half = e["success_rate"], e["success_rate_ci95"]
+    if half is not None and (rate - half < 0.0 or rate + half > 1.0):
+        lo, hi = max(0.0, rate - half), min(1.0, rate + half)
+        return f"{rate * 100:.0f} % ({lo * 100:.0f}–{hi * 100:.0f})"
+    return _pm(rate, half, 100, 0) + " %"
 
 
 def _find(summary: dict[str, Any], evaluated_on: str, trained_on: str, method: str):
@@ -791,11 +797,17 @@ def _comparisons(summary: dict[str, Any]) -> list[str]:
         if d is not None and (o is not None or x is not None):
             text = f"{label}, what DKMP's error is made of:"
             if o is not None:
+                above = d["endpoint_mm"] - o["endpoint_mm"]
                 text += (
                     f" the oracle on the hidden scene parameters errs "
                     f"{_pm(o['endpoint_mm'], o['endpoint_mm_ci95'])} mm, so "
-                    f"{d['endpoint_mm'] - o['endpoint_mm']:.1f} mm of DKMP's "
-                    f"{d['endpoint_mm']:.1f} mm are above the floor;"
+                    + (
+                        f"{above:.1f} mm of DKMP's {d['endpoint_mm']:.1f} mm are above the floor;"
+                        if above >= 0
+                        # Across domains the oracle, fitted on the other scenario's parameters,
+                        # is no floor: it may transfer worse than DKMP.
+                        else f"it is no floor here: DKMP errs {-above:.1f} mm less;"
+                    )
                 )
             if x is not None:
                 text += (

@@ -78,3 +78,15 @@ def check_times(demos: Sequence[Demonstration], what: str) -> None:
                 f"{what}[{i}].positions: expected shape ({np.size(d.time)}, 3) like its time, "
                 f"got {np.shape(d.positions)}"
             )
+
+
+def check_fit_data(train: object, val: object) -> tuple[list[Demonstration], list[Demonstration]]:
+    """The ``train`` and ``val`` demonstrations of a method's ``fit``, checked: at least two for
+    training (a ProMP needs two), at least one for validation, each with usable times."""
+    train_demos = check_demos(train, "train")
+    val_demos = check_demos(val, "val")
+    if len(train_demos) < 2:
+        raise InputError(f"train: expected at least 2 demonstrations, got {len(train_demos)}")
+    check_times(train_demos, "train")
+    check_times(val_demos, "val")
+    return train_demos, val_demos

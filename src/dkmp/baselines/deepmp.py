@@ -35,7 +35,7 @@ import torch.nn.functional as F
 from torch import nn
 from tqdm.auto import tqdm
 
-from dkmp.baselines._common import check_demos, check_n_steps, check_times, phases
+from dkmp.baselines._common import check_demos, check_fit_data, check_n_steps, phases
 from dkmp.data import Demonstration
 from dkmp.errors import InputError, ModelFileError
 from dkmp.persist import load_model_dir, require_arrays, require_keys, save_model_dir
@@ -418,12 +418,7 @@ class DeepMP:
         self
         """
         cfg = self.config
-        train = check_demos(train, "train")
-        val = check_demos(val, "val")
-        if len(train) < 2:
-            raise InputError(f"train: expected at least 2 demonstrations, got {len(train)}")
-        check_times(train, "train")
-        check_times(val, "val")
+        train, val = check_fit_data(train, val)
         x_train = preprocess_images(train, cfg.image_size, cfg.crop)
         x_val = preprocess_images(val, cfg.image_size, cfg.crop)
 

@@ -49,7 +49,7 @@ from typing import Any
 
 import numpy as np
 
-from dkmp.baselines._common import check_demos, check_n_steps, check_times, phases
+from dkmp.baselines._common import check_demos, check_fit_data, check_n_steps, phases
 from dkmp.data import CLASSES, Demonstration
 from dkmp.endpoint import Standardizer
 from dkmp.errors import InputError
@@ -252,12 +252,7 @@ class OracleBaseline:
         -------
         self
         """
-        train = check_demos(train, "train")
-        val = check_demos(val, "val")
-        if len(train) < 2:
-            raise InputError(f"train: expected at least 2 demonstrations, got {len(train)}")
-        check_times(train, "train")
-        check_times(val, "val")
+        train, val = check_fit_data(train, val)
         keys = self.parameters
         if keys is None:
             keys = tuple(k for k in ORACLE_PARAMETERS if k in train[0].extra)

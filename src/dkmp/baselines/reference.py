@@ -25,6 +25,7 @@ import numpy as np
 
 from dkmp.baselines._common import (
     check_demos,
+    check_fit_data,
     check_n_steps,
     check_times,
     flat_features,
@@ -308,12 +309,7 @@ class RidgeBaseline:
         -------
         self
         """
-        train = check_demos(train, "train")
-        val = check_demos(val, "val")
-        if len(train) < 2:
-            raise InputError(f"train: expected at least 2 demonstrations, got {len(train)}")
-        check_times(train, "train")
-        check_times(val, "val")
+        train, val = check_fit_data(train, val)
         feats = flat_features(train, "train")
         self.standardizer_ = Standardizer.fit(feats)
         x = self.standardizer_.transform(feats)
