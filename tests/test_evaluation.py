@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from dkmp.errors import InputError
+from dkmp.errors import InputError, OutputExistsError
 from dkmp.evaluation import (
     DirectionRule,
     Metrics,
@@ -62,3 +62,24 @@ def test_evaluate_perfect_prediction_and_tables(tmp_path):
     assert csv_table(rows).splitlines()[1].startswith("phantom,phantom,DKMP,27,17.7000")
     plot_top_view(ds.demos, pred, tmp_path / "f.png")
     assert (tmp_path / "f.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_plot_attribution_writes_a_png_and_names_a_bad_input(tmp_path):
+    from dkmp.evaluation import plot_attribution
+    from dkmp.landmarks import FEATURE_NAMES
+
+    contributions = np.arange(21, dtype=float).reshape(7, 3) * 1e-3
+    plot_attribution(contributions, tmp_path / "a.png", "a sentence")
+    assert (tmp_path / "a.png").read_bytes()[:4] == b"\x89PNG"
+    as_dict = {name: contributions[k].tolist() for k, name in enumerate(FEATURE_NAMES)}
+    plot_attribution(as_dict, tmp_path / "b.png")
+    assert (tmp_path / "b.png").stat().st_size > 1000
+    with pytest.raises(OutputExistsError):
+        plot_attribution(contributions, tmp_path / "a.png")
+    with pytest.raises(InputError, match="per_feature: expected 7 x 3"):
+        plot_attribution(np.zeros((7, 2)), tmp_path / "c.png")
+    bad = contributions.copy()
+    bad[2, 1] = np.nan
+    with pytest.raises(InputError, match="finite"):
+        plot_attribution(bad, tmp_path / "c.png")
+    assert not (tmp_path / "c.png").exists()

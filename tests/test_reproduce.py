@@ -79,6 +79,9 @@ def test_every_cell_and_plot(reproduction):
     for evaluated_on, trained_on in SETTINGS:
         png = out / f"fig4-{evaluated_on}-from-{trained_on}.png"
         assert png.read_bytes()[:4] == b"\x89PNG"
+    assert summary["attribution"] is not None
+    assert (out / "attribution.png").read_bytes()[:4] == b"\x89PNG"
+    assert "![attribution](attribution.png)" in (out / "report.md").read_text()
     # Every method and the exact-landmark row in every setting.
     assert len(summary["results"]) == len(SETTINGS) * (len(METHODS) + 1)
     for e in summary["results"]:

@@ -337,6 +337,66 @@ def plot_top_view(
     plt.close(fig)
 
 
+def plot_attribution(
+    per_feature: np.ndarray | dict,
+    path: str | os.PathLike,
+    title: str = "",
+    force: bool = False,
+) -> None:
+    """Bar chart of one prediction's attribution: each feature vector's contribution to the
+    endpoint's change from the average training scene, per axis (see :mod:`dkmp.attribution`).
+
+    Parameters
+    ----------
+    per_feature : ndarray, shape (7, 3), or dict
+        Contribution (m) of f1..f7 to the endpoint's lateral, cranial and ventral change, as
+        :attr:`dkmp.attribution.Attribution.per_feature`, or the ``per_feature`` mapping of
+        its ``to_dict()`` (feature name → 3 numbers).
+    path : path-like
+        PNG file to write (atomically).
+    title : str
+        Shown above the chart (the attribution's sentence, say); wrapped.
+    """
+    import textwrap
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from dkmp.landmarks import FEATURE_NAMES
+
+    if isinstance(per_feature, dict):
+        values = np.array([per_feature[name] for name in FEATURE_NAMES], dtype=float)
+    else:
+        values = np.asarray(per_feature, dtype=float)
+    if values.shape != (len(FEATURE_NAMES), 3) or not np.isfinite(values).all():
+        raise InputError(
+            f"per_feature: expected {len(FEATURE_NAMES)} x 3 finite contributions, got shape "
+            f"{values.shape}"
+        )
+    fig, ax = plt.subplots(figsize=(6.5, 4.2), dpi=150)
+    rows = np.arange(len(FEATURE_NAMES))
+    height = 0.26
+    for a, (axis, colour) in enumerate(
+        (("lateral (+ right)", "tab:blue"), ("cranial", "tab:green"), ("ventral", "tab:orange"))
+    ):
+        ax.barh(rows + (a - 1) * height, values[:, a] * MM, height, color=colour, label=axis)
+    labels = [f"f{k + 1} {name.replace('_', ' ')}" for k, name in enumerate(FEATURE_NAMES)]
+    ax.set_yticks(rows, labels, fontsize=7)
+    ax.invert_yaxis()
+    ax.axvline(0.0, color="0.3", lw=0.8)
+    ax.set_xlabel("contribution to the endpoint's change from the average scene (mm)")
+    ax.legend(fontsize=7, loc="best")
+    ax.grid(axis="x", alpha=0.3)
+    if title:
+        ax.set_title("\n".join(textwrap.wrap(title, 90)), fontsize=7)
+    fig.tight_layout()
+    with atomic_path(path, force=force) as tmp:
+        fig.savefig(tmp, format="png")
+    plt.close(fig)
+
+
 def plot_training_curve(history: dict, path: str | os.PathLike, force: bool = False) -> None:
     """Training and validation loss per epoch (log scale), with the selected epoch marked."""
     import matplotlib

@@ -41,6 +41,7 @@ from dkmp.evaluation import (
     TableRow,
     csv_table,
     evaluate_trajectories,
+    plot_attribution,
     plot_top_view,
     t_interval,
 )
@@ -585,6 +586,12 @@ def run_reproduction(
                 f"DKMP trained on {trained_on}, tested on {evaluated_on} "
                 f"(seed {first.seed}, n={len(test)})",
             )
+        if summary.get("attribution") is not None:
+            plot_attribution(
+                summary["attribution"]["per_feature"],
+                tmp / "attribution.png",
+                summary["attribution"]["sentence"],
+            )
         rows = [
             TableRow(
                 e["evaluated_on"],
@@ -1005,6 +1012,8 @@ def _coverage_lines(summary: dict[str, Any]) -> list[str]:
             f"{a['demonstrated_endpoint_mm']} mm):",
             "",
             f"> {a['sentence']}",
+            "",
+            "![attribution](attribution.png)",
         ]
     return lines
 
