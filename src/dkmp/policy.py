@@ -120,6 +120,17 @@ class DKMPConfig:
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
 
+    def make_promp(self) -> ProMP:
+        """An unfitted 3-D ProMP with this configuration's basis and EM settings."""
+        return ProMP(
+            3,
+            self.n_basis,
+            self.basis_width,
+            max_iter=self.em_max_iter,
+            tol=self.em_tol,
+            prior_weight_scale=self.prior_weight_scale,
+        )
+
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> DKMPConfig:
         if not isinstance(d, dict):
@@ -385,15 +396,7 @@ class DKMPPolicy:
 
     def _fit_promp(self, demos: Sequence[Demonstration]) -> None:
         """EM on the demonstrations' trajectories, in the model frame."""
-        cfg = self.config
-        self.promp = ProMP(
-            3,
-            cfg.n_basis,
-            cfg.basis_width,
-            max_iter=cfg.em_max_iter,
-            tol=cfg.em_tol,
-            prior_weight_scale=cfg.prior_weight_scale,
-        )
+        self.promp = self.config.make_promp()
         origins = self._origin(np.stack([d.landmarks for d in demos]))
         self.promp.fit([d.positions - o for d, o in zip(demos, origins)], [d.time for d in demos])
 

@@ -54,7 +54,6 @@ from dkmp.data import CLASSES, Demonstration
 from dkmp.endpoint import Standardizer
 from dkmp.errors import InputError
 from dkmp.policy import DKMPConfig
-from dkmp.promp import ProMP
 
 #: Keys of ``Demonstration.extra`` the oracle may read, in this order (those present in the
 #: training demonstrations are used; see the module docstring).
@@ -288,14 +287,7 @@ class OracleBaseline:
         self.val_error_, self.kernel_, self.gamma_, self.alpha_, self.dual_ = best
         self.x_train_ = x
         cfg = self.dkmp
-        self.promp_ = ProMP(
-            3,
-            cfg.n_basis,
-            cfg.basis_width,
-            max_iter=cfg.em_max_iter,
-            tol=cfg.em_tol,
-            prior_weight_scale=cfg.prior_weight_scale,
-        ).fit(
+        self.promp_ = cfg.make_promp().fit(
             [np.asarray(d.positions, float) - s for d, s in zip(train, start)],
             [d.time for d in train],
         )
