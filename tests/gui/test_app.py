@@ -223,3 +223,136 @@ def test_dkmp_gui_refuses_to_replace_a_log_and_names_a_missing_scene(tmp_path, c
     assert "--log" in capsys.readouterr().err
     assert main(["gui", "--scene", str(tmp_path / "none.h5"), "--port", "0"]) == 1
     assert "--scene" in capsys.readouterr().err
+
+
+# -- pre-filled landmarks ---------------------------------------------------------------------
+
+
+class _FixedProposer:
+    """Proposes the recorded scene's exact landmarks, with the confidences given."""
+
+    name = "fixed"
+    threshold = 0.5
+
+    def __init__(self, exact, confidences) -> None:
+        self.exact, self.confidences = exact, confidences
+        self.calls = 0
+
+    def propose(self, cloud, segmentation_labels=None, camera=None, known=None):
+        from dkmp.proposal import LandmarkProposal, Proposal
+
+        self.calls += 1
+        return Proposal(
+            tuple(
+                LandmarkProposal(
+                    n, self.exact[k], self.confidences.get(n, 0.9), f"fixed {n}", "tip"
+                )
+                for k, n in enumerate(LANDMARK_NAMES)
+            ),
+            self.threshold,
+            "point labels",
+            self.name,
+        )
+
+
+def test_prefilled_landmarks_leave_the_uncertain_one_to_click_and_corrections_are_logged(
+    make_app, recorded, gui_policy
+):
+    recorded.open()
+    demo = recorded.demo
+    proposer = _FixedProposer(demo.landmarks, {"right": 0.3})
+    app = make_app(recorded, lambda: gui_policy, proposer=proposer)
+    assert app.wait_ready(60) and app.propose and proposer.calls == 1
+    marks = app.landmarks
+    assert marks.prefilled == ["start", "left", "next", "grasp"] and marks.active == "right"
+    assert app.plan is None and app.phase is Phase.PICKING and marks.clicks == 0
+    steps = app.h_steps.content
+    assert steps.count("proposed (confidence 0.90)") == 4
+    assert "proposal uncertain (confidence 0.30)" in steps
+    assert "Left for you (uncertain): right end of the dissection line (0.30)" in (
+        app.h_proposal.content
+    )
+    assert "right end" in app.message.lower()
+    assert "(proposed)" not in str(app.drawer.drawn.get("landmark/right/point"))
+    app.controller = 0
+    client = _viewer(app)
+    _click_at(app, 0, client, demo.landmarks[2])  # the one left open
+    wait_for(lambda: app.plan, 30, "the plan")
+    assert marks.corrections == 0 and marks.clicks == 1
+    # The surgeon corrects the grasp (its button, then a click): one correction.
+    app._on_repick(
+        SimpleNamespace(client_id=0, client=client, target=SimpleNamespace(value="Grasping"))
+    )
+    _click_at(app, 0, client, demo.landmarks[4])
+    wait_for(lambda: app.plan, 30, "the plan after the correction")
+    assert marks.corrections == 1 and marks.corrected == ["grasp"]
+    assert "Corrections: **1** (grasping point)" in app.h_proposal.content
+    assert "corrected (proposed with confidence 0.90)" in app.h_steps.content
+    entry = wait_for(lambda: read_log(app.log.path)["retractions"], 10, "the logged plan")[-1]
+    assert entry["corrections"] == 1 and entry["proposal"]["corrected"] == ["grasp"]
+    assert entry["proposal"]["left_open"] == ["right"] and entry["clicks"] == 2
+    events = read_log(app.log.path)["events"]
+    assert any(e["kind"] == "correction" and "grasp" in e["message"] for e in events)
+    assert any(e["kind"] == "proposal" and "left open right" in e["message"] for e in events)
+    # Reset goes back to the proposal (and its corrections to none).
+    app._on_reset(SimpleNamespace(client_id=0, client=client))
+    assert marks.prefilled == marks.proposed == ["start", "left", "next", "grasp"]
+    assert marks.missing == ["right"] and marks.corrections == 0 and app.plan is None
+
+
+def test_the_geometric_proposer_prefills_a_recorded_scene_and_the_plan_follows(
+    make_app, recorded, gui_policy
+):
+    app = make_app(recorded, lambda: gui_policy, propose=True)
+    assert app.wait_ready(60)
+    proposal = wait_for(lambda: app.proposal, 30, "the proposal")
+    assert proposal.labels_from == "segmentation image"  # mapped through the dataset's camera
+    marks = app.landmarks
+    assert marks.prefilled and set(marks.prefilled) | set(marks.left_open) == set(LANDMARK_NAMES)
+    exact = recorded.demo.landmarks_exact
+    for name in marks.prefilled:
+        k = LANDMARK_NAMES.index(name)
+        assert np.linalg.norm(marks.get(name) - exact[k]) < 0.004, name
+    if marks.complete:
+        wait_for(lambda: app.plan, 30, "the plan without a click")
+        assert marks.clicks == 0
+    else:
+        assert marks.active == marks.left_open[0]
+    print(f"\nrecorded demo 2: proposed {marks.prefilled}, left open {marks.left_open}")
+
+
+def test_a_failing_proposer_is_shown_and_the_surgeon_picks(make_app, recorded, gui_policy):
+    class Broken:
+        name = "broken"
+
+        def propose(self, cloud, segmentation_labels=None, camera=None, known=None):
+            raise ValueError("no labels today")
+
+    app = make_app(recorded, lambda: gui_policy, proposer=Broken())
+    assert app.wait_ready(60)
+    assert app.landmarks.missing == list(LANDMARK_NAMES) and app.landmarks.active == "start"
+    assert "no labels today" in app.h_proposal.content
+    assert "click the" in app.message.lower()
+    app.controller = 0
+    client = _viewer(app)
+    for k in range(5):
+        _click_at(app, 0, client, recorded.demo.landmarks[k])
+    wait_for(lambda: app.plan, 30, "the plan")
+    assert any("failed" in e["message"] for e in app.log.data["events"] if e["kind"] == "proposal")
+
+
+def test_dkmp_gui_takes_a_threshold_only_with_propose():
+    import argparse
+
+    from dkmp.cli import UsageError
+    from dkmp.gui.command import register, run_gui
+
+    parser = argparse.ArgumentParser(prog="dkmp")
+    register(parser.add_subparsers())
+    args = parser.parse_args(["gui", "--confidence-threshold", "0.7", "--port", "0"])
+    assert args.confidence_threshold == 0.7 and not args.propose
+    with pytest.raises(UsageError, match="only with --propose"):
+        run_gui(args)
+    with pytest.raises(SystemExit):
+        parser.parse_args(["gui", "--propose", "--confidence-threshold", "1.5"])
+    assert parser.parse_args(["gui", "--propose"]).propose

@@ -162,3 +162,90 @@ def test_a_failing_watcher_never_stops_a_retraction():
         straight_trajectory(robot.start)
     )
     assert out.ok and watched.watch_errors == len(out.times) - 1
+
+
+# -- pre-filled from a proposal ---------------------------------------------------------------
+
+
+def _proposal(confidences: dict[str, float], missing: tuple[str, ...] = ()):
+    from dkmp.proposal import LandmarkProposal, Proposal
+
+    return Proposal(
+        tuple(
+            LandmarkProposal(
+                name,
+                None if name in missing else _points(k) + 0.001,
+                0.0 if name in missing else confidences.get(name, 0.9),
+                f"test proposal of {name}",
+                "none" if name in missing else "tip",
+            )
+            for k, name in enumerate(LANDMARK_NAMES)
+        ),
+        threshold=0.5,
+    )
+
+
+def test_prefill_sets_the_confident_landmarks_and_leaves_the_others_to_pick():
+    marks = LandmarkSet(clock=Clock())
+    filled = marks.prefill(_proposal({"right": 0.4}, missing=("grasp",)))
+    assert filled == ["start", "left", "next"] == marks.prefilled == marks.proposed
+    assert marks.left_open == ["right", "grasp"] and marks.missing == ["right", "grasp"]
+    # The guided sequence goes on at the first landmark left open; pre-filling is no click.
+    assert marks.active == "right" and marks.clicks == 0 and marks.picking_seconds is None
+    assert not marks.can_undo and marks.corrections == 0
+    assert np.allclose(marks.get("left"), _points(1) + 0.001)
+    assert marks.place(_points(2)) == "right" and marks.active == "grasp"
+    assert marks.place(_points(4)) == "grasp" and marks.complete and marks.active is None
+    # Clicking the landmarks left open corrects nothing.
+    assert marks.corrections == 0 and marks.corrected == [] and marks.clicks == 2
+    summary = marks.proposal_summary()
+    assert summary["prefilled"] == ["start", "left", "next"]
+    assert summary["left_open"] == ["right", "grasp"] and summary["corrections"] == 0
+    assert summary["landmarks"]["right"]["confidence"] == 0.4
+    assert summary["landmarks"]["grasp"]["position"] is None
+    assert marks.to_dict()["proposal"] == summary
+
+
+def test_all_confident_leaves_nothing_to_pick():
+    marks = LandmarkSet()
+    assert marks.prefill(_proposal({})) == list(LANDMARK_NAMES)
+    assert marks.complete and marks.active is None and marks.left_open == []
+    assert marks.as_array().shape == (5, 3)
+    with pytest.raises(InputError, match="all five are set"):
+        marks.place(_points(0))  # a re-pick needs its button first
+
+
+def test_a_repick_or_move_of_a_proposed_landmark_is_a_correction_and_undo_takes_it_back():
+    marks = LandmarkSet(clock=Clock())
+    marks.prefill(_proposal({"start": 0.2}))
+    assert marks.active == "start"
+    marks.place(_points(0))  # the low-confidence start: a click, not a correction
+    assert marks.corrections == 0 and marks.complete
+    marks.select("left")
+    marks.place([0.5, 0.0, 0.0])
+    assert marks.corrections == 1 and marks.corrected == ["left"]
+    assert "left" not in marks.proposed and not marks.is_proposed("left")
+    marks.select("left")
+    marks.place([0.6, 0.0, 0.0])  # the same landmark again: still one correction
+    assert marks.corrections == 1
+    marks.move("grasp", [0.1, 0.1, 0.1])  # a dragged marker
+    assert marks.corrections == 2 and marks.corrected == ["left", "grasp"]
+    assert marks.undo() == "grasp" and marks.corrections == 1 and marks.is_proposed("grasp")
+    assert marks.undo() == "left" and marks.corrections == 1  # back to the first correction
+    assert marks.undo() == "left" and marks.corrections == 0 and marks.is_proposed("left")
+    assert marks.proposed == ["left", "right", "next", "grasp"]
+    assert marks.undo() == "start" and marks.get("start") is None and marks.active == "start"
+    assert marks.undo() is None  # the pre-fill itself is not undone
+    marks.reset()
+    assert marks.proposal == {} and marks.proposal_summary() is None and marks.corrections == 0
+
+
+def test_a_malformed_proposal_is_refused():
+    from types import SimpleNamespace
+
+    bad = SimpleNamespace(
+        threshold=0.5,
+        landmarks=[SimpleNamespace(name="liver", position=[0, 0, 0], confidence=1.0, reason="")],
+    )
+    with pytest.raises(InputError, match="landmark"):
+        LandmarkSet().prefill(bad)

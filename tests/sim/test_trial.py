@@ -1,6 +1,6 @@
 """Simulated surgeries with the robotic assistance: the tension measurement at the next
-dissection point on a real scene, and a short surgery through ``dkmp trial`` whose report has
-every part."""
+dissection point on a real scene, a short surgery through ``dkmp trial`` whose report has
+every part, and one with the landmarks proposed (the surgeon clicks only the uncertain ones)."""
 
 from __future__ import annotations
 
@@ -108,3 +108,110 @@ def test_short_surgery_report_has_every_part(small_model, tmp_path):
     assert 0 < progress[0] < progress[1]
     # An existing report is not replaced without --force.
     assert main(args) == 1
+
+
+def _trial(argv: list[str]) -> int:
+    """``dkmp trial ARGS`` through the command's own parser (as ``dkmp.cli`` registers it)."""
+    import argparse
+
+    from dkmp.errors import DkmpError
+    from dkmp.execution.trial_command import register
+
+    parser = argparse.ArgumentParser(prog="dkmp")
+    register(parser.add_subparsers())
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except DkmpError:
+        return 1
+
+
+def _fake_proposal(confidences: dict[str, float], positions: np.ndarray):
+    from dkmp.landmarks import LANDMARK_NAMES
+    from dkmp.proposal import LandmarkProposal, Proposal
+
+    return Proposal(
+        tuple(
+            LandmarkProposal(n, positions[k], confidences.get(n, 0.9), "test", "tip")
+            for k, n in enumerate(LANDMARK_NAMES)
+        )
+    )
+
+
+def test_the_confident_proposals_replace_the_clicks_and_an_invalid_set_is_clicked(phantom):
+    from dkmp.execution.trial import combine_landmarks
+
+    demo = phantom.demos[0]
+    exact, clicked = demo.landmarks_exact, demo.landmarks
+    used, proposed = combine_landmarks(_fake_proposal({"next": 0.3}, exact), clicked)
+    assert proposed == ["start", "left", "right", "grasp"]
+    assert np.allclose(used[3], clicked[3]) and np.allclose(used[[0, 1, 2, 4]], exact[[0, 1, 2, 4]])
+    # Both ends of the line proposed on one point: the GUI would refuse it; the surgeon clicks.
+    bad = exact.copy()
+    bad[2] = bad[1]
+    used, proposed = combine_landmarks(_fake_proposal({}, bad), clicked)
+    assert proposed == [] and np.allclose(used, clicked)
+
+
+def test_short_surgery_with_proposed_landmarks_counts_the_clicks(small_model, tmp_path):
+    out = tmp_path / "trial"
+    args = [
+        "trial",
+        "--model",
+        str(small_model),
+        "--scenario",
+        "phantom",
+        "--surgeries",
+        "1",
+        "--max-retractions",
+        "2",
+        "--workers",
+        "1",
+        "--allow-ood",
+        "--landmarks",
+        "proposed",
+        "--quiet",
+        "--out",
+        str(out),
+    ]
+    assert _trial(args) == 0
+    trial = json.loads((out / "trial.json").read_text())
+    assert trial["config"]["landmarks"] == "proposed"
+    assert trial["config"]["confidence_threshold"] == 0.5
+    retractions = trial["surgeries"]["phantom"][0]["retractions"]
+    assert len(retractions) == 2
+    for r in retractions:
+        proposal = r["proposal"]
+        low = proposal["low_confidence"]
+        assert r["click_rounds"] == 1  # --allow-ood: the first round is executed
+        assert r["clicks"] == len(low) == 5 - len(r["landmarks_proposed"])
+        assert set(r["landmarks_proposed"]) == set(proposal["landmarks"]) - set(low)
+        for name in r["landmarks_proposed"]:
+            assert r["landmarks_error_mm"][name] < 5.0, (name, r["landmarks_error_mm"])
+        assert r["rating"]["parts"] and r["stop_reason"]
+    # The first retraction's confirmed start is carried over to the second.
+    first, second = retractions
+    assert second["proposal"]["landmarks"]["start"]["source"] == "known"
+    assert second["landmarks_used"][0] == first["landmarks_used"][0]
+    summary = trial["summary"]["phantom"]
+    clicks = [r["clicks"] for r in retractions]
+    assert summary["clicks_mean"] == np.mean(clicks) and summary["clicks_total"] == sum(clicks)
+    assert summary["clicks_histogram"][clicks[0]] >= 1
+    assert summary["proposed_fraction"]["start"] >= 0.5
+    report = (out / "report.md").read_text()
+    assert "## Proposed landmarks" in report and "clicks per retraction" in report
+    # The threshold belongs to the proposed landmarks only.
+    assert (
+        _trial(
+            [
+                *args[:-2],
+                "--landmarks",
+                "clicked",
+                "--confidence-threshold",
+                "0.7",
+                "--out",
+                str(tmp_path / "other"),
+            ]
+        )
+        == 1
+    )

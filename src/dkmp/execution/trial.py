@@ -9,7 +9,14 @@ retractions).  Every step:
    (:meth:`Surgeon.choose_next`: where the dissection lags, with a random spread);
 2. clicks the five landmarks in the point cloud (the click-noise model of the datasets) and
    confirms; if DKMP's envelope check refuses the clicked scene, the surgeon clicks again (at
-   most ``click_rounds`` rounds; then the retraction is refused and counted as failed);
+   most ``click_rounds`` rounds; then the retraction is refused and counted as failed).
+   With ``TrialConfig(landmarks="proposed")`` (``dkmp trial --landmarks proposed``) the
+   landmark proposal (:mod:`dkmp.proposal`, on the camera's cloud with its segmentation)
+   comes first: the landmarks it is confident of are taken as proposed and the surgeon clicks
+   only the others (from the second retraction on the start is the one confirmed at the first:
+   the liver bed does not move); a proposed set that fails validation, or that the envelope
+   check refuses, the surgeon clicks anew in full at the next round.  Every retraction records
+   which landmarks were proposed and how many clicks it took;
 3. DKMP predicts (timed);
 4. the simulated Panda executes the prediction under the scenario's force limit
    (:class:`dkmp.execution.executor.Executor`), while the scene is watched every control
@@ -69,6 +76,8 @@ PAPER_SURGERIES: dict[str, dict[str, Any]] = {
 #: Samples of the executed path kept per second in the trial record (the full record at the
 #: control rate is in the outcome files).
 PATH_RATE_HZ = 25.0
+#: Where a trial's landmarks come from (:attr:`TrialConfig.landmarks`).
+LANDMARK_SOURCES = ("clicked", "proposed")
 
 
 def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
@@ -149,6 +158,11 @@ class TrialConfig:
     allow_ood : bool
         Execute predictions for scenes outside the model's training envelope instead of
         refusing them (the paper's system had no such check).
+    landmarks : str
+        ``clicked`` (the simulated surgeon clicks all five) or ``proposed`` (the landmark
+        proposal's confident ones are taken, the surgeon clicks the rest; module docstring).
+    confidence_threshold : float
+        With ``proposed``: landmarks proposed below this confidence are clicked.
     """
 
     surgeries: int = 5
@@ -156,12 +170,19 @@ class TrialConfig:
     surgeon: SurgeonConfig = field(default_factory=SurgeonConfig)
     rating: RatingRule = field(default_factory=RatingRule)
     allow_ood: bool = False
+    landmarks: str = "clicked"
+    confidence_threshold: float = 0.5
 
     def __post_init__(self) -> None:
-        from dkmp._validate import check_int
+        from dkmp._validate import check_int, check_real
 
         check_int("surgeries", self.surgeries, 1, 100)
         check_int("seed", self.seed, 0, 2**32 - 1)
+        if self.landmarks not in LANDMARK_SOURCES:
+            raise InputError(
+                f"landmarks: expected one of {', '.join(LANDMARK_SOURCES)}, got {self.landmarks!r}"
+            )
+        check_real("confidence_threshold", self.confidence_threshold, 0.0, 1.0)
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -170,6 +191,8 @@ class TrialConfig:
             "surgeon": asdict(self.surgeon),
             "rating": self.rating.to_dict(),
             "allow_ood": self.allow_ood,
+            "landmarks": self.landmarks,
+            "confidence_threshold": self.confidence_threshold,
         }
 
 
@@ -301,9 +324,14 @@ def run_surgery(
         limit = surgery.safety.force_limit
         min_tension = rule.min_tension(scenario)
         start_time = surgery.scene.time
+        known_start: np.ndarray | None = None  # confirmed at an executed retraction
         try:
             while True:
-                record, outcome = _one_retraction(surgery, surgeon, policy, config, limit)
+                record, outcome = _one_retraction(
+                    surgery, surgeon, policy, config, limit, known_start
+                )
+                if config.landmarks == "proposed" and record["stop_reason"] != "refused":
+                    known_start = np.asarray(record["landmarks_used"][0], float)
                 record["surgery"] = index
                 retractions.append(record)
                 outcomes.append(outcome)
@@ -327,6 +355,7 @@ def run_surgery(
                             "stop_reason": record["stop_reason"],
                             "success": record["rating"]["success"],
                             "progress": record["progress_after"],
+                            "clicks": record["clicks"],
                         }
                     )
                 if surgery.separated or not surgery.next_step():
@@ -352,22 +381,85 @@ def run_surgery(
     }
 
 
+def propose_for(observation: Any, camera: Any, threshold: float, known_start=None):
+    """The landmark proposal for one observation of an assisted surgery
+    (:class:`dkmp.execution.assisted.Observation`): on its cloud, with the camera's
+    segmentation image mapped onto the points, ``known_start`` (3,) carried over if given."""
+    from dkmp.proposal import GeometricProposer
+
+    proposer = GeometricProposer(threshold=threshold)
+    known = None if known_start is None else {"start": np.asarray(known_start, float)}
+    return proposer.propose(
+        observation.cloud, observation.frame.segmentation_full, camera, known=known
+    )
+
+
+def combine_landmarks(proposal: Any, clicked: np.ndarray) -> tuple[np.ndarray, list[str]]:
+    """The proposal's confident landmarks with the surgeon's clicks for the others.
+
+    Parameters
+    ----------
+    proposal : dkmp.proposal.Proposal
+    clicked : ndarray, shape (5, 3)
+        The surgeon's clicks of all five (only the low-confidence rows are used).
+
+    Returns
+    -------
+    landmarks : ndarray, shape (5, 3)
+    proposed : list of str
+        The landmarks taken from the proposal (the others were clicked).  When the combined
+        set fails :func:`dkmp.landmarks.validate_landmarks` (as the GUI would refuse it), the
+        surgeon's five clicks and an empty list.
+    """
+    from dkmp.landmarks import LANDMARK_NAMES, validate_landmarks
+
+    low = set(proposal.low_confidence())
+    out = np.asarray(clicked, float).copy()
+    proposed = []
+    for k, p in enumerate(proposal.landmarks):
+        if p.name not in low:
+            out[k] = p.position
+            proposed.append(p.name)
+    try:
+        validate_landmarks(out)
+    except InputError:
+        return np.asarray(clicked, float).copy(), []
+    return out, [n for n in LANDMARK_NAMES if n in proposed]
+
+
 def _one_retraction(
-    surgery: Any, surgeon: Surgeon, policy: Any, config: TrialConfig, limit: float
+    surgery: Any,
+    surgeon: Surgeon,
+    policy: Any,
+    config: TrialConfig,
+    limit: float,
+    known_start: np.ndarray | None = None,
 ) -> tuple[dict[str, Any], dict[str, Any]]:
     """Steps 1-5 of the module docstring; the record and the outcome's full record."""
     from dkmp.execution.trigger import AutoTrigger
+    from dkmp.landmarks import LANDMARK_NAMES
 
     scene = surgery.scene
     s = surgeon.choose_next(scene)
     surgery.set_next_point(s)
     obs = surgery.observe()
     line_before = scene.dissection_line()
-    rounds, predict_ms = 0, []
+    proposal, proposal_ms = None, None
+    if config.landmarks == "proposed":
+        t0 = time.perf_counter()
+        proposal = propose_for(obs, surgery.camera, config.confidence_threshold, known_start)
+        proposal_ms = (time.perf_counter() - t0) * 1e3
+    rounds, predict_ms, clicks = 0, [], 0
+    proposed: list[str] = []
     while True:
         rounds += 1
         clicked, clicked_ok = surgery.click(obs)
-        assistance = surgery.predict(policy, clicked)
+        used, proposed = clicked, []
+        if proposal is not None and rounds == 1:
+            # The first round confirms the proposal; after a refusal the surgeon clicks anew.
+            used, proposed = combine_landmarks(proposal, clicked)
+        clicks += len(LANDMARK_NAMES) - len(proposed)
+        assistance = surgery.predict(policy, used)
         predict_ms.append(assistance.predict_seconds * 1e3)
         if assistance.in_distribution or config.allow_ood or rounds >= config.surgeon.click_rounds:
             break
@@ -402,6 +494,25 @@ def _one_retraction(
         "next_s": float(s),
         "landmarks_exact": obs.exact.tolist(),
         "landmarks_clicked": np.asarray(clicked).tolist(),
+        "landmarks_used": np.asarray(used).tolist(),
+        "landmarks_source": "proposed" if proposed else "clicked",
+        "landmarks_proposed": proposed,
+        "landmarks_error_mm": dict(
+            zip(LANDMARK_NAMES, (np.linalg.norm(used - obs.exact, axis=1) * 1e3).tolist())
+        ),
+        "clicks": clicks,
+        "proposal": None
+        if proposal is None
+        else {
+            **proposal.to_dict(),
+            "propose_ms": proposal_ms,
+            "error_mm": {
+                p.name: None
+                if p.position is None
+                else float(np.linalg.norm(p.position - obs.exact[k]) * 1e3)
+                for k, p in enumerate(proposal.landmarks)
+            },
+        },
         "clicks_valid": bool(clicked_ok),
         "click_rounds": rounds,
         "in_distribution": assistance.in_distribution,

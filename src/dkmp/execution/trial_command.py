@@ -40,6 +40,16 @@ def _bounded(low: int, high: int):
     return parse
 
 
+def _unit_interval(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number from 0 to 1, got {text!r}") from None
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"expected a number from 0 to 1, got {text}")
+    return value
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``trial`` and ``teleop`` subcommands to ``subparsers``."""
     from dkmp.execution.trial import SurgeonConfig
@@ -88,6 +98,21 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         action="store_true",
         help="execute predictions for scenes outside the model's training envelope (else they "
         "are refused after the surgeon's re-clicks, and count as failed retractions)",
+    )
+    p.add_argument(
+        "--landmarks",
+        choices=("clicked", "proposed"),
+        default="clicked",
+        help="clicked (default): the simulated surgeon clicks all five landmarks; proposed: "
+        "the landmark proposal (dkmp.proposal) gives the confident ones and the surgeon clicks "
+        "only the others (the report counts the clicks per retraction)",
+    )
+    p.add_argument(
+        "--confidence-threshold",
+        type=_unit_interval,
+        default=None,
+        help="with --landmarks proposed: landmarks proposed below this confidence are clicked "
+        "(0..1, default 0.5)",
     )
     p.add_argument("--seed", type=_bounded(0, 2**32 - 1), default=0, help="seed (default 0)")
     p.add_argument(
@@ -210,6 +235,8 @@ def run_trial_command(args: argparse.Namespace) -> int:
     from dkmp.scenario import SCENARIOS
 
     scenarios = SCENARIOS if args.scenario == "both" else (args.scenario,)
+    if args.confidence_threshold is not None and args.landmarks != "proposed":
+        raise InputError("--confidence-threshold: only with --landmarks proposed")
     models = parse_models(args.model, scenarios)
     inputs = {}
     for scenario, path in models.items():
@@ -234,16 +261,24 @@ def run_trial_command(args: argparse.Namespace) -> int:
         seed=args.seed,
         surgeon=replace(SurgeonConfig(), max_retractions=args.max_retractions),
         allow_ood=args.allow_ood,
+        landmarks=args.landmarks,
+        **(
+            {}
+            if args.confidence_threshold is None
+            else {"confidence_threshold": args.confidence_threshold}
+        ),
     )
     counts = {s: 0 for s in scenarios}
 
     def progress(event: dict) -> None:
         counts[event["scenario"]] += 1
         verdict = "successful" if event["success"] else "failed"
+        clicks = f", {event['clicks']} clicks" if args.landmarks == "proposed" else ""
         say(
             f"{event['scenario']} surgery {event['surgery'] + 1}/{args.surgeries}, retraction "
             f"{event['retraction'] + 1}: next point {event['next_class']} → "
-            f"{event['stop_reason']}, {verdict} (dissected {100 * event['progress']:.0f} %)"
+            f"{event['stop_reason']}, {verdict} (dissected {100 * event['progress']:.0f} %"
+            f"{clicks})"
         )
 
     def done(surgery: dict) -> None:
@@ -274,6 +309,12 @@ def run_trial_command(args: argparse.Namespace) -> int:
             f"95 % CI {100 * s['wilson_95'][0]:.0f}–{100 * s['wilson_95'][1]:.0f} %) in "
             f"{s['surgeries']} surgeries; paper {paper['successful']}/{paper['retractions']}"
         )
+        if args.landmarks == "proposed" and s["clicks_mean"] is not None:
+            print(
+                f"{scenario}: landmarks proposed, {s['clicks_mean']:.2f} clicks per retraction "
+                f"(clicking all: 5), {s['retractions_without_click']} of {s['retractions']} "
+                "retractions without a click"
+            )
     print(f"report → {args.out / 'report.md'} ({wall / 60:.1f} min)")
     return 0
 

@@ -4,7 +4,9 @@
 
 * ``report.md`` — the results beside the paper's (retractions per class, success rate with a
   95 % Wilson interval, prediction times, the executor's stop reasons, why retractions failed),
-  the rating rule, the figures and a table of every retraction with its rating's parts;
+  the rating rule, the figures and a table of every retraction with its rating's parts; with
+  proposed landmarks (``dkmp trial --landmarks proposed``) also the clicks per retraction, how
+  often each landmark was proposed and the proposal's errors;
 * ``trial.json`` — the configuration, the summaries and every surgery's record (every
   retraction with the measured values behind each part of its rating, the cuts, the executed
   path at 25 Hz);
@@ -34,6 +36,7 @@ from dkmp.data import CLASSES
 from dkmp.execution.outcome import STOP_REASONS
 from dkmp.execution.rating import PARTS
 from dkmp.execution.trial import PAPER_SURGERIES, TrialConfig, wilson_interval
+from dkmp.landmarks import LANDMARK_NAMES
 
 MM = 1000.0
 #: Letters of the rating's parts in the timelines.
@@ -70,6 +73,37 @@ def retractions_of(surgeries: Sequence[Mapping[str, Any]]) -> list[Mapping[str, 
     return [r for s in surgeries for r in s["retractions"]]
 
 
+def landmark_summary(rs: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    """Clicks and proposals of a list of retractions (see :func:`summarize`)."""
+    n = len(rs)
+    clicks = np.array([r.get("clicks", 5 * r.get("click_rounds", 1)) for r in rs], float)
+    proposed = [set(r.get("landmarks_proposed") or []) for r in rs]
+    with_proposal = [r for r in rs if r.get("proposal")]
+    errors: dict[str, dict[str, float | None]] = {}
+    for name in LANDMARK_NAMES:
+        used = [
+            r["landmarks_error_mm"][name]
+            for r, p in zip(rs, proposed, strict=True)
+            if name in p and r.get("landmarks_error_mm")
+        ]
+        errors[name] = {
+            "n": len(used),
+            "median_mm": float(np.median(used)) if used else None,
+            "max_mm": float(np.max(used)) if used else None,
+        }
+    return {
+        "clicks_mean": float(clicks.mean()) if n else None,
+        "clicks_total": int(clicks.sum()),
+        "clicks_histogram": [int((clicks == c).sum()) for c in range(6)],
+        "retractions_without_click": int((clicks == 0).sum()),
+        "proposed_fraction": {
+            name: (sum(name in p for p in proposed) / len(with_proposal)) if with_proposal else None
+            for name in LANDMARK_NAMES
+        },
+        "proposed_error_mm": errors,
+    }
+
+
 def summarize(scenario: str, surgeries: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
     """The numbers of one scenario's surgeries beside the paper's.
 
@@ -78,7 +112,11 @@ def summarize(scenario: str, surgeries: Sequence[Mapping[str, Any]]) -> dict[str
     dict
         Counts per class, successes, rate and its Wilson interval, the paper's, prediction
         times (ms), stop reasons and fault kinds, failures per rating part, click rounds,
-        refusals, surgeries separated, simulated and wall time.
+        refusals, surgeries separated, simulated and wall time; the clicks per retraction
+        (``clicks_mean``, ``clicks_total``, ``clicks_histogram`` of 0..5 clicks,
+        ``retractions_without_click``) and, with proposed landmarks, how often each was
+        proposed (``proposed_fraction``) and how far the proposed ones were from the exact
+        landmarks (``proposed_error_mm``).
     """
     rs = retractions_of(surgeries)
     n = len(rs)
@@ -114,6 +152,7 @@ def summarize(scenario: str, surgeries: Sequence[Mapping[str, Any]]) -> dict[str
         "faults": dict(Counter(r["fault"] for r in rs if r["fault"])),
         "failed_parts": {p: sum(p in r["rating"]["failed"] for r in rs) for p in PARTS},
         "click_rounds_mean": float(np.mean([r["click_rounds"] for r in rs])) if n else None,
+        **landmark_summary(rs),
         "refused_out_of_distribution": sum(r["stop_reason"] == "refused" for r in rs),
         "separated": sum(bool(s["separated"]) for s in surgeries),
         "errors": [s["error"] for s in surgeries if s["error"]],
@@ -202,6 +241,46 @@ def render_markdown(
         f"envelope check refuses is clicked again (at most {config.surgeon.click_rounds} "
         f"rounds); mean rounds: {rounds}.",
     ]
+    if config.landmarks == "proposed":
+        lines += [
+            "",
+            "## Proposed landmarks",
+            "",
+            "The landmarks came from the landmark proposal (`dkmp.proposal`, geometric, on the "
+            "camera's cloud and segmentation): those proposed with a confidence of at least "
+            f"{config.confidence_threshold:.2f} were taken as proposed, the simulated surgeon "
+            "clicked the others; from a surgery's second retraction on, the start confirmed at "
+            "an executed retraction is carried over.  A refused round is clicked anew in full "
+            "(5 clicks).",
+            "",
+            "| scenario | clicks per retraction (mean) | retractions with 0 / 1 / 2 / 3 / 4 / 5 "
+            "clicks | without a click | proposed: " + " / ".join(LANDMARK_NAMES) + " |",
+            "|---|---|---|---|---|",
+        ]
+        for scenario, s in summaries.items():
+            if s["clicks_mean"] is None:
+                continue
+            frac = " / ".join(_pct(s["proposed_fraction"][n]) for n in LANDMARK_NAMES)
+            hist = " / ".join(str(c) for c in s["clicks_histogram"])
+            lines.append(
+                f"| {scenario} | {s['clicks_mean']:.2f} (clicking all: 5) | {hist} | "
+                f"{s['retractions_without_click']} of {s['retractions']} | {frac} |"
+            )
+        lines += [
+            "",
+            "Error of the proposed landmarks the surgeon accepted, from the exact ones "
+            "(median / max, mm): "
+            + "; ".join(
+                f"{scenario}: "
+                + ", ".join(
+                    f"{n} {e['median_mm']:.1f} / {e['max_mm']:.1f}"
+                    for n, e in s["proposed_error_mm"].items()
+                    if e["n"]
+                )
+                for scenario, s in summaries.items()
+            )
+            + ".",
+        ]
     lines += [
         "",
         "## How the retractions ended (executor stop reasons)",
@@ -283,9 +362,9 @@ def render_markdown(
         "tension at the next point (N); pen.: deepest penetration (mm).  The full records are "
         "in `trial.json` and `outcomes/`.",
         "",
-        "| scenario | surgery | # | class | s | stop | F end (N) | F peak (N) | d (mm) | T (N) "
-        "| pen. (mm) | failed parts | success |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| scenario | surgery | # | class | s | clicks | stop | F end (N) | F peak (N) | d (mm) "
+        "| T (N) | pen. (mm) | failed parts | success |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for scenario, surgeries in results.items():
         for s in surgeries:
@@ -294,9 +373,11 @@ def render_markdown(
                 stop = r["stop_reason"] + (f" ({r['fault']})" if r["fault"] else "")
                 f_end = r["final_force_N"]
                 f_end = "–" if f_end is None or not math.isfinite(f_end) else f"{f_end:.2f}"
+                clicks = r.get("clicks", 5 * r["click_rounds"])
                 lines.append(
                     f"| {scenario} | {s['surgery']} | {r['retraction']} | {r['next_class']} | "
-                    f"{r['next_s']:.2f} | {stop} | {f_end} | {r['peak_force_N']:.2f} | {disp} | "
+                    f"{r['next_s']:.2f} | {clicks} | {stop} | {f_end} | {r['peak_force_N']:.2f} | "
+                    f"{disp} | "
                     f"{r['tension_N']:.3f} | {r['max_penetration_m'] * MM:.2f} | "
                     f"{', '.join(r['rating']['failed']) or '–'} | "
                     f"{'yes' if r['rating']['success'] else 'no'} |"

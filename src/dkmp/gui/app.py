@@ -10,7 +10,14 @@ take control while the robot is still), the others watch.  What happens, in orde
    (:func:`dkmp.gui.picking.pick`); a click on empty space says so.  Each landmark gets a
    marker and a label; any one can be picked again (its button), the last change undone, or
    all reset.  The time from the first to the latest landmark click is shown beside the
-   paper's 44 s (phantom) and 64 s (ex vivo).
+   paper's 44 s (phantom) and 64 s (ex vivo).  With the pre-fill on (``propose=True``,
+   ``dkmp gui --propose``) a landmark proposer (:mod:`dkmp.proposal`) runs on every new scene
+   first: the landmarks it is confident of are set and marked "proposed (confidence 0.xx)",
+   the others are left for the surgeon and the sequence starts at the first of them; in a live
+   surgery the start confirmed at an earlier retraction is carried over (the liver bed does
+   not move).  The surgeon confirms the proposal (the prediction follows as for picked
+   landmarks) or corrects any landmark with its button (Reset goes back to the proposal); the
+   corrections are counted, shown and logged.
 2. **Prediction.**  With all five set and valid (:func:`dkmp.landmarks.validate_landmarks`;
    the message is shown otherwise), the page draws the seven feature vectors as labelled
    arrows (thicker where the attribution of :meth:`DKMPPolicy.explain` is larger), the
@@ -57,7 +64,7 @@ from dkmp.errors import DkmpError, InputError
 from dkmp.gui.drawing import SceneDrawer
 from dkmp.gui.log import SurgeryLog
 from dkmp.gui.picking import PICK_RADIUS_PX, ViewCamera, nearest_point, pick
-from dkmp.gui.state import LANDMARK_HINTS, LANDMARK_TITLES, LandmarkSet
+from dkmp.gui.state import LANDMARK_HINTS, LANDMARK_TITLES, LandmarkSet, Proposed
 from dkmp.gui.text import (
     direction_text,
     markdown_table,
@@ -137,6 +144,12 @@ class SurgeonApp:
         Largest cloud drawn.
     verbose : bool
         Let viser print its banner and connection messages.
+    propose : bool
+        Pre-fill every new scene's landmarks from a landmark proposal (module docstring);
+        off by default (the surgeon picks all five).
+    proposer : dkmp.proposal.LandmarkProposer, optional
+        What proposes them (default :class:`dkmp.proposal.GeometricProposer`, confidence
+        threshold 0.5); given, it implies ``propose``.
     """
 
     def __init__(
@@ -150,6 +163,8 @@ class SurgeonApp:
         realtime: bool = True,
         max_points: int = DEFAULT_MAX_POINTS,
         verbose: bool = False,
+        propose: bool = False,
+        proposer: Any = None,
     ) -> None:
         import viser
 
@@ -183,10 +198,28 @@ class SurgeonApp:
         self._entry: int | None = None  # log index of the current retraction
         self._motion: dict[str, Any] = {}
         self._errors: list[str] = []
+        self.propose = bool(propose) or proposer is not None
+        if self.propose and proposer is None:
+            from dkmp.proposal import GeometricProposer
 
-        self.log = SurgeryLog(
-            log_path, source.describe(), {"label": model_label, "state": "loading"}
-        )
+            proposer = GeometricProposer()
+        self.proposer: Any = proposer
+        self.proposal: Any = None  # the current scene's proposal (dkmp.proposal.Proposal)
+        self.proposal_error: str | None = None
+        self.proposal_seconds: float | None = None
+        self._known_start: np.ndarray | None = None  # confirmed at an executed retraction
+        self._corrections_logged = 0
+
+        described = source.describe()
+        if self.propose:
+            described = {
+                **described,
+                "propose": {
+                    "proposer": getattr(self.proposer, "name", type(self.proposer).__name__),
+                    "threshold": getattr(self.proposer, "threshold", None),
+                },
+            }
+        self.log = SurgeryLog(log_path, described, {"label": model_label, "state": "loading"})
 
         self.server = viser.ViserServer(host=host, port=port, verbose=verbose)
         self.server.scene.set_up_direction("+z")
@@ -230,6 +263,7 @@ class SurgeonApp:
             )
             self.h_undo = gui.add_button("Undo", order=13, color="gray", disabled=True)
             self.h_reset = gui.add_button("Reset landmarks", order=14, color="gray")
+            self.h_proposal = gui.add_markdown("", order=14.5, visible=self.propose)
             self.h_message = gui.add_markdown("", order=15)
             self.h_time = gui.add_markdown(picking_time_text(None, self.scenario), order=16)
         with gui.add_folder("Prediction", order=20):
@@ -288,15 +322,51 @@ class SurgeonApp:
 
     def _steps_text(self) -> str:
         lines = []
+        marks = self.landmarks
+        proposed, corrected = set(marks.proposed), set(marks.corrected)
         for k, name in enumerate(LANDMARK_NAMES):
-            done = self.landmarks.get(name) is not None
+            done = marks.get(name) is not None
             mark = "✓" if done else "○"
             title = f"{k + 1}. {LANDMARK_TITLES[name]}"
-            if name == self.landmarks.active:
-                lines.append(f"→ **{title}** — *click {LANDMARK_HINTS[name]}*")
+            note = _proposal_note(
+                marks.proposal.get(name), name in proposed, name in corrected, done
+            )
+            if name == marks.active:
+                lines.append(f"→ **{title}** — *click {LANDMARK_HINTS[name]}*{note}")
             else:
-                lines.append(f"{mark} {title}")
+                lines.append(f"{mark} {title}{note}")
         return "  \n".join(lines)
+
+    def _proposal_text(self) -> str:
+        """The pre-fill in words: what was proposed, what is left, the corrections."""
+        if not self.propose:
+            return ""
+        if self.proposal_error:
+            return f"⚠ **No proposal:** {self.proposal_error} — pick the five landmarks."
+        marks = self.landmarks
+        if not marks.proposal:
+            return "Proposing the landmarks..." if self.phase is Phase.LOADING else ""
+        filled, left = marks.prefilled, marks.left_open
+        words = {n: LANDMARK_TITLES[n].lower() for n in LANDMARK_NAMES}
+        parts = [
+            f"**Pre-filled from the proposal:** {len(filled)} of {len(LANDMARK_NAMES)} "
+            f"landmarks (confidence ≥ {marks.threshold:.2f})."
+        ]
+        if left:
+            parts.append(
+                "Left for you (uncertain): "
+                + ", ".join(f"{words[n]} ({marks.proposal[n].confidence:.2f})" for n in left)
+                + "."
+            )
+        else:
+            parts.append("Check them; correct any with its *Pick again* button.")
+        corrected = marks.corrected
+        parts.append(
+            f"Corrections: **{marks.corrections}**"
+            + (f" ({', '.join(words[n] for n in corrected)})" if corrected else "")
+            + "."
+        )
+        return "  \n".join(parts)
 
     def _robot_text(self) -> str:
         phase = self.phase
@@ -330,15 +400,29 @@ class SurgeonApp:
             force = out.get("final_force_N")
             picking = r.get("picking_seconds")
             pred = r.get("prediction") or {}
+            proposal = r.get("proposal") or {}
+            extra = ""
+            if self.propose:
+                extra = (
+                    f" {len(proposal.get('prefilled', []))} / {r.get('corrections', 0)} |"
+                    if proposal
+                    else " — |"
+                )
             rows.append(
                 f"| {k + 1} | {r.get('next_class') or '?'} | "
-                f"{'?' if picking is None else f'{picking:.1f}'} | "
+                f"{'?' if picking is None else f'{picking:.1f}'} |{extra} "
                 f"{pred.get('predict_ms', float('nan')):.2f} | {out.get('stop_reason', '—')} | "
                 f"{'—' if force is None else f'{force:.2f}'} | "
                 f"{'yes' if r.get('cut') else '—'} |"
             )
-        head = "| # | next | landmarks (s) | predict (ms) | stop | force (N) | cut |\n"
-        head += "|---|---|---|---|---|---|---|\n"
+        if self.propose:
+            head = (
+                "| # | next | landmarks (s) | proposed / corrected | predict (ms) | stop | "
+                "force (N) | cut |\n|---|---|---|---|---|---|---|---|\n"
+            )
+        else:
+            head = "| # | next | landmarks (s) | predict (ms) | stop | force (N) | cut |\n"
+            head += "|---|---|---|---|---|---|---|\n"
         where = f"Log: `{self.log.path}`" if self.log.path else "Log: not saved"
         return (head + "\n".join(rows) if rows else "No retraction yet.") + f"\n\n{where}"
 
@@ -347,8 +431,12 @@ class SurgeonApp:
         with self._lock:
             self.h_title.content = self._title_text()
             self.h_steps.content = self._steps_text()
+            if self.propose:
+                self.h_proposal.content = self._proposal_text()
             self.h_message.content = self.message
-            self.h_time.content = picking_time_text(self.landmarks.picking_seconds, self.scenario)
+            self.h_time.content = picking_time_text(
+                self.landmarks.picking_seconds, self.scenario, bool(self.landmarks.proposal)
+            )
             self.h_undo.disabled = not self.landmarks.can_undo
             armed = self.trigger is not None and self.trigger.armed
             self.h_confirm.disabled = not (self.phase is Phase.PLANNED and armed)
@@ -525,7 +613,46 @@ class SurgeonApp:
         self.scenario = self.scenario or getattr(self.source, "scenario", None)
         self._show_view(view, new_step=True)
 
+    def _propose(self, view: Any) -> Any:
+        """The proposal for a new scene (None when it fails: shown, and picking goes on)."""
+        from dkmp.gui.sources import propose_view
+
+        known = None
+        if self._known_start is not None:
+            known = {"start": self._known_start}
+        t0 = time.perf_counter()
+        try:
+            proposal = propose_view(view, self.proposer, known)
+        except Exception as exc:  # noqa: BLE001 (the surgeon picks instead)
+            with self._lock:
+                self.proposal, self.proposal_error = None, _message_of(exc)
+            self.log.event("proposal", f"step {view.step + 1}: failed: {self.proposal_error}")
+            return None
+        seconds = time.perf_counter() - t0
+        with self._lock:
+            self.proposal, self.proposal_error = proposal, None
+            self.proposal_seconds = seconds
+        low = proposal.low_confidence()
+        confident = [n for n in LANDMARK_NAMES if n not in low]
+        self.log.event(
+            "proposal",
+            f"step {view.step + 1}: proposed {', '.join(confident) or 'none'}; left open "
+            f"{', '.join(low) or 'none'} (threshold {proposal.threshold:.2f}, "
+            f"{seconds * 1e3:.0f} ms)",
+        )
+        return proposal
+
+    def _draw_landmarks(self) -> None:
+        """The markers as the landmark set has them (proposed ones labelled so)."""
+        proposed = set(self.landmarks.proposed)
+        self.drawer.landmarks(
+            {n: self.landmarks.get(n) for n in LANDMARK_NAMES},
+            self.landmarks.active,
+            {n: " (proposed)" for n in proposed},
+        )
+
     def _show_view(self, view: Any, new_step: bool) -> None:
+        proposal = self._propose(view) if new_step and self.propose else None
         cloud = view.cloud
         if len(cloud) > self.max_points:
             keep = np.random.default_rng(0).choice(len(cloud), self.max_points, replace=False)
@@ -549,15 +676,30 @@ class SurgeonApp:
                 self.h_outcome.content = ""
                 self.h_prediction.content = "Set the five landmarks first."
                 self.phase = Phase.PICKING
+                self._corrections_logged = 0
+                if proposal is not None:
+                    self._generation += 1
+                    self.landmarks.prefill(proposal)
+                    self._draw_landmarks()
                 name = self.landmarks.active
-                self.message = (
-                    f"Step {view.step + 1}: click the **{LANDMARK_TITLES[name].lower()}**."
-                )
+                if proposal is None:
+                    self.message = (
+                        f"Step {view.step + 1}: click the **{LANDMARK_TITLES[name].lower()}**."
+                    )
+                else:
+                    n = len(self.landmarks.prefilled)
+                    self.message = f"Step {view.step + 1}: {n} of 5 landmarks proposed. " + (
+                        f"Click the **{LANDMARK_TITLES[name].lower()}**."
+                        if name is not None
+                        else "Check them and the prediction; correct any with its button."
+                    )
                 for client in self.server.get_clients().values():
                     self._aim_camera(client)
         if getattr(self.source, "kind", "") == "recorded":
             self.drawer.demonstrated(self.source.demonstrated)
         self._refresh()
+        if proposal is not None:
+            self._replan()  # all five proposed: the prediction follows without a click
 
     # -- picking -------------------------------------------------------------------------------
 
@@ -590,19 +732,40 @@ class SurgeonApp:
             self._landmarks_changed(f"Set {LANDMARK_TITLES[name].lower()}.")
 
     def _landmarks_changed(self, what: str) -> None:
-        """After any change of the landmarks: redraw, withdraw a plan, and plan again when all
-        five are set."""
+        """After any change of the landmarks: redraw, withdraw a plan, log a correction of a
+        proposed landmark, and plan again when all five are set."""
         with self._lock:
             self._generation += 1
             self._withdraw("the landmarks changed")
             self.drawer.remove("gizmo")
-            self.drawer.landmarks(
-                {n: self.landmarks.get(n) for n in LANDMARK_NAMES}, self.landmarks.active
-            )
+            self._draw_landmarks()
             nxt = self.landmarks.active
             follow = f" Next: click the **{LANDMARK_TITLES[nxt].lower()}**." if nxt else ""
+            corrections = self.landmarks.corrections
+            corrected = None
+            if corrections > self._corrections_logged:
+                corrected = self.landmarks.last_changed
+                p = self.landmarks.proposal.get(corrected) if corrected else None
+                if p is not None:
+                    what = (
+                        f"Corrected the {LANDMARK_TITLES[corrected].lower()} (proposed with "
+                        f"confidence {p.confidence:.2f})."
+                    )
+            elif corrections < self._corrections_logged:
+                corrected = "undo"
+            self._corrections_logged = corrections
             self.message = what + follow
             self.phase = Phase.PICKING
+        if corrected is not None:
+            self.log.event(
+                "correction",
+                (
+                    "a correction undone"
+                    if corrected == "undo"
+                    else f"{corrected} corrected (proposed; re-picked or moved)"
+                )
+                + f"; corrections at step {self.source.step + 1}: {corrections}",
+            )
         self._refresh()
         self._replan()
 
@@ -633,9 +796,7 @@ class SurgeonApp:
                 self._say(f"Not now: {self.phase.value}.")
                 return
             self.landmarks.select(name)
-            self.drawer.landmarks(
-                {n: self.landmarks.get(n) for n in LANDMARK_NAMES}, self.landmarks.active
-            )
+            self._draw_landmarks()
             point = self.landmarks.get(name)
             if point is not None:
                 self.drawer.handle_for(name, point, self._on_handle_released)
@@ -676,8 +837,13 @@ class SurgeonApp:
             if self.phase not in (Phase.PICKING, Phase.PLANNED):
                 self._say(f"Not now: {self.phase.value}.")
                 return
-            self.landmarks.reset()
-            self._landmarks_changed("Landmarks reset.")
+            if self.proposal is not None and self.landmarks.proposal:
+                self.landmarks.prefill(self.proposal)  # back to the proposal
+                self._corrections_logged = 0
+                self._landmarks_changed("Landmarks reset to the proposal.")
+            else:
+                self.landmarks.reset()
+                self._landmarks_changed("Landmarks reset.")
 
     @_guarded
     def move_landmark(self, name: str, point: Any) -> None:
@@ -823,6 +989,8 @@ class SurgeonApp:
             self.outcome = outcome
             self.trigger = None
             self.phase = Phase.EXECUTED
+            if self.propose:  # confirmed and executed: the liver bed's lowest point is known
+                self._known_start = np.asarray(plan.landmarks[0], float).copy()
         self._log_plan(outcome)
         self._show_outcome(outcome)
         try:  # the scene under tension, as the camera sees it now
@@ -922,6 +1090,8 @@ class SurgeonApp:
                 ),
                 "picking_seconds": self.landmarks.picking_seconds,
                 "clicks": self.landmarks.clicks,
+                "proposal": self.landmarks.proposal_summary(),
+                "corrections": self.landmarks.corrections if self.landmarks.proposal else None,
                 "prediction": plan.to_dict(),
                 "attribution": None if self.attribution is None else self.attribution.to_dict(),
                 "allowed_ood": bool(self.override),
@@ -1033,6 +1203,22 @@ class SurgeonApp:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _proposal_note(p: Proposed | None, proposed: bool, corrected: bool, done: bool) -> str:
+    """What the landmark list says of a landmark's proposal ("" without one)."""
+    if p is None or (done and not p.filled):
+        return ""
+    if proposed:
+        where = " — carried over from an earlier step" if p.source == "known" else ""
+        return f" — *proposed (confidence {p.confidence:.2f})*{where}"
+    if corrected:
+        return f" — corrected (proposed with confidence {p.confidence:.2f})"
+    if p.filled:
+        return ""
+    if p.point is None:
+        return " — *no proposal: click it*"
+    return f" — *proposal uncertain (confidence {p.confidence:.2f}): click it*"
 
 
 def _warning_html(verdict: Any) -> str:

@@ -2,7 +2,9 @@
 
 By default it opens on a live simulated surgery (the scenario's default model,
 :mod:`dkmp.default_model`); ``--scene FILE.h5 --demo I`` opens on a recorded scene instead
-(picking and prediction only: there is no robot to execute on).  It serves on loopback and
+(picking and prediction only: there is no robot to execute on).  ``--propose`` pre-fills the
+landmarks of every scene from a landmark proposal (:mod:`dkmp.proposal`; the confident ones,
+marked with their confidence), so the surgeon confirms or corrects.  It serves on loopback and
 prints the address; another host needs ``--allow-remote`` (and gets a warning: whoever reaches
 the page can drive the robot).  Ctrl-C stops it; the surgery log stays where it was saved.
 """
@@ -95,9 +97,33 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
         default=200_000,
         help="largest point cloud drawn, 1000..5000000 (larger ones are subsampled)",
     )
+    p.add_argument(
+        "--propose",
+        action="store_true",
+        help="pre-fill each scene's landmarks from the landmark proposal (dkmp.proposal): the "
+        "confident ones are set and marked, the others left to click; the surgeon confirms or "
+        "corrects (corrections are counted in the log)",
+    )
+    p.add_argument(
+        "--confidence-threshold",
+        type=_unit_interval,
+        default=None,
+        help="with --propose: landmarks proposed below this confidence are left to the surgeon "
+        "(0..1, default 0.5)",
+    )
     p.add_argument("--force", action="store_true", help="replace an existing --log")
     p.set_defaults(func=run_gui)
     return p
+
+
+def _unit_interval(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number from 0 to 1, got {text!r}") from None
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"expected a number from 0 to 1, got {text}")
+    return value
 
 
 def _model_loader(args: argparse.Namespace, source, say):
@@ -135,6 +161,16 @@ def run_gui(args: argparse.Namespace) -> int:
         host = check_host(args.host, args.allow_remote)
     except InputError as exc:
         raise UsageError(f"argument {exc}") from None
+    proposer = None
+    if args.confidence_threshold is not None and not args.propose:
+        raise UsageError("argument --confidence-threshold: only with --propose")
+    if args.propose:
+        from dkmp.proposal import DEFAULT_CONFIDENCE_THRESHOLD, GeometricProposer
+
+        threshold = args.confidence_threshold
+        proposer = GeometricProposer(
+            threshold=DEFAULT_CONFIDENCE_THRESHOLD if threshold is None else threshold
+        )
     if args.scene is not None:
         from dkmp._io import require_input
 
@@ -163,6 +199,8 @@ def run_gui(args: argparse.Namespace) -> int:
         log_path=log,
         realtime=not args.no_realtime,
         max_points=args.max_points,
+        propose=args.propose,
+        proposer=proposer,
     )
     try:
         if not is_loopback(host):

@@ -266,8 +266,14 @@ class SceneDrawer:
         )
         self.drawn["cloud"] = xyz
 
-    def landmarks(self, points: dict[str, np.ndarray | None], active: str | None) -> None:
-        """A marker and a label for each landmark set; the active one is ringed."""
+    def landmarks(
+        self,
+        points: dict[str, np.ndarray | None],
+        active: str | None,
+        notes: dict[str, str] | None = None,
+    ) -> None:
+        """A marker and a label for each landmark set; the active one is ringed.  ``notes``
+        (optional) adds to a landmark's label (e.g. `` (proposed)``)."""
         for name in LANDMARK_NAMES:
             p = points.get(name)
             key = f"landmark/{name}"
@@ -284,7 +290,7 @@ class SceneDrawer:
                     position=tuple(float(v) for v in p),
                 ),
             )
-            label = LANDMARK_LABELS[name]
+            label = LANDMARK_LABELS[name] + (notes or {}).get(name, "")
             self._put(
                 f"{key}/label",
                 self.scene.add_label(

@@ -7,8 +7,16 @@ File format ``dkmp-surgery-log`` version 1, one JSON object::
      "started": "2025-01-01T12:00:00+00:00", "source": {...}, "model": {...},
      "retractions": [{"step": 0, "landmarks": {"start": [x, y, z], ...},
                       "picking_seconds": 31.2, "clicks": 6, "prediction": {...},
-                      "outcome": {...} or null, "cut": {...} or null, ...}, ...],
+                      "outcome": {...} or null, "cut": {...} or null,
+                      "proposal": {...} or null, "corrections": 1 or null, ...}, ...],
      "events": [{"seconds": 12.5, "kind": "validation", "message": "..."}, ...]}
+
+With the pre-fill (``dkmp gui --propose``) each retraction's ``proposal`` says which landmarks
+were ``prefilled`` from the landmark proposal, which were ``left_open`` for the surgeon, which
+were ``corrected`` and how many ``corrections`` (re-picks or moves of a proposed landmark) the
+surgeon made, with each landmark's proposed position, confidence, source and reason
+(:meth:`dkmp.gui.state.LandmarkSet.proposal_summary`); the events ``proposal`` and
+``correction`` note them as they happen.  Without it both fields are null.
 
 Positions are metres in the scene frame, except ``outcome`` (:meth:`Outcome.to_dict`), which is
 in the robot's base frame as the executor measured it.  Numbers that are not finite are
@@ -146,9 +154,16 @@ class SurgeryLog:
             outcome = r.get("outcome") or {}
             picking = r.get("picking_seconds")
             predict = (r.get("prediction") or {}).get("predict_ms")
+            proposal = r.get("proposal") or {}
+            proposed = (
+                f" ({len(proposal.get('prefilled', []))} proposed, "
+                f"{r.get('corrections') or 0} corrected)"
+                if proposal
+                else ""
+            )
             lines.append(
                 f"retraction {k + 1} (step {r.get('step')}): landmarks in "
-                f"{'?' if picking is None else f'{picking:.1f}'} s, prediction "
+                f"{'?' if picking is None else f'{picking:.1f}'} s{proposed}, prediction "
                 f"{'?' if predict is None else f'{predict:.2f}'} ms, "
                 f"{outcome.get('stop_reason', 'not executed')}"
             )

@@ -7,6 +7,10 @@
   the landmarks are picked and the prediction is shown beside the demonstrated retraction,
   but there is no robot, so nothing is executed.
 
+Each :class:`View` also carries what a landmark proposer (:mod:`dkmp.proposal`) needs to
+pre-fill the landmarks: the segmentation (the live camera's image, or the one the dataset
+stored) and the camera that took it (:func:`propose_view`).
+
 Every method that touches the simulation must run in one thread (MuJoCo's renderer is bound to
 the thread that made it): the app calls them from its single worker thread.
 """
@@ -47,6 +51,12 @@ class View:
         Where the page's view starts: the scene camera's pose.
     fov : float
         Its vertical field of view (rad).
+    segmentation : ndarray of int, shape (h, w) or (P,), or None
+        Object ids (:data:`dkmp.sim.objects.OBJECT_IDS`): a segmentation image taken with
+        ``sensor``, or one label per point of ``cloud``; None where the scene has none.
+    sensor : object or None
+        The camera that measured ``cloud`` (a :class:`dkmp.proposal.Camera`: position, width,
+        height, project); None where unknown.
     """
 
     step: int
@@ -57,6 +67,36 @@ class View:
     camera_position: np.ndarray
     camera_target: np.ndarray
     fov: float
+    segmentation: np.ndarray | None = None
+    sensor: Any = None
+
+
+def propose_view(view: View, proposer: Any = None, known: dict | None = None):
+    """The landmark proposal for ``view`` (:class:`dkmp.proposal.Proposal`).
+
+    Parameters
+    ----------
+    view : View
+    proposer : dkmp.proposal.LandmarkProposer, optional
+        Default :class:`dkmp.proposal.GeometricProposer`.
+    known : dict, optional
+        Landmarks known for the scene (e.g. ``{"start": p}``, confirmed earlier in the same
+        surgery).
+
+    Raises
+    ------
+    InputError
+        The proposer's complaint about the cloud, the segmentation or the camera.
+    """
+    from dkmp.proposal import propose_landmarks
+
+    camera = view.sensor
+    segmentation = view.segmentation
+    if segmentation is not None and np.ndim(segmentation) == 2 and camera is None:
+        segmentation = None  # an image cannot be mapped onto the points without its camera
+    return propose_landmarks(
+        view.cloud, segmentation, camera, proposer=proposer, known=known or None
+    )
 
 
 @dataclass(frozen=True, eq=False)
@@ -173,6 +213,8 @@ class LiveSource:
             camera_position=np.asarray(cam.position, float),
             camera_target=np.asarray(cam.target, float),
             fov=_fov(cam),
+            segmentation=np.asarray(obs.frame.segmentation_full),
+            sensor=cam,
         )
 
     def plan(self, policy, landmarks: np.ndarray) -> Plan:
@@ -249,6 +291,7 @@ class RecordedSource:
         self.index = check_int("demo", demo, 0, 10**7)
         self.demo = None
         self.scenario: str | None = None
+        self.camera: Any = None  # the dataset's camera (metadata), when it records one
         self._opening = threading.Lock()  # the model's loader may need the scenario too
 
     def describe(self) -> dict[str, Any]:
@@ -277,6 +320,12 @@ class RecordedSource:
         if len(demo.point_cloud) == 0:
             raise InputError(f"--scene {self.path}: demonstration {self.index} has no point cloud")
         self.demo, self.scenario = demo, demo.scenario
+        try:
+            from dkmp.proposal_eval import camera_from_metadata
+
+            self.camera = camera_from_metadata(data.metadata)
+        except Exception:  # noqa: BLE001 (no camera: the proposal leaves every landmark open)
+            self.camera = None
 
     def observe(self) -> View:
         self.open()
@@ -289,6 +338,7 @@ class RecordedSource:
         position = centre + extent * np.array([0.0, -1.3, 1.7])
         image = np.asarray(d.image) if np.asarray(d.image).size else None
         exact = None if d.landmarks_exact is None else np.asarray(d.landmarks_exact, float)
+        seg = None if d.segmentation is None else np.asarray(d.segmentation)
         return View(
             step=0,
             cloud=cloud,
@@ -298,6 +348,8 @@ class RecordedSource:
             camera_position=position,
             camera_target=centre,
             fov=math.radians(50.0),
+            segmentation=seg if seg is not None and seg.size else None,
+            sensor=self.camera,
         )
 
     def plan(self, policy, landmarks: np.ndarray) -> Plan:

@@ -3,6 +3,12 @@ reset, and the time it took (the paper's 44 s on the phantom, 64 s ex vivo).
 
 :class:`LandmarkSet` knows nothing of browsers or clouds: it is told where each click landed
 and keeps the landmarks, which one the next click sets, an undo history and the click times.
+
+With a landmark proposal (:mod:`dkmp.proposal`) the set can be *pre-filled*
+(:meth:`LandmarkSet.prefill`): the landmarks proposed with a confidence at or above the
+proposal's threshold are set (marked as proposed, with their confidence), the others are left
+for the surgeon, and the guided sequence starts at the first of those.  A re-pick or a move of
+a proposed landmark is a *correction* (:attr:`LandmarkSet.corrections`; undo takes it back).
 """
 
 from __future__ import annotations
@@ -69,11 +75,36 @@ def _check_point(name: str, point: object) -> np.ndarray:
 @dataclass(frozen=True)
 class _Change:
     """One undoable change: landmark ``name`` was ``before`` (None: unset), the next click was
-    to set ``active_before``."""
+    to set ``active_before``; ``corrected`` when it replaced a proposed landmark."""
 
     name: str
     before: np.ndarray | None
     active_before: str | None
+    corrected: bool = False
+
+
+@dataclass(frozen=True)
+class Proposed:
+    """A landmark as the proposal gave it (see :meth:`LandmarkSet.prefill`).
+
+    Attributes
+    ----------
+    point : ndarray, shape (3,), or None
+        The proposed position (None: nothing was proposed).
+    confidence : float
+    reason : str
+        What the proposal rests on, in words.
+    source : str
+        How it was made (:data:`dkmp.proposal.SOURCES`).
+    filled : bool
+        Whether it was pre-filled (confidence at or above the threshold).
+    """
+
+    point: np.ndarray | None
+    confidence: float
+    reason: str
+    source: str
+    filled: bool
 
 
 class LandmarkSet:
@@ -98,13 +129,88 @@ class LandmarkSet:
     # -- what is set ---------------------------------------------------------------------------
 
     def reset(self) -> None:
-        """Clear every landmark, the history and the times."""
+        """Clear every landmark, the history, the times and any proposal."""
         self._points: dict[str, np.ndarray | None] = dict.fromkeys(LANDMARK_NAMES)
         self._history: list[_Change] = []
         self.active: str | None = LANDMARK_NAMES[0]
         self.first_click: float | None = None
         self.last_click: float | None = None
         self.clicks = 0
+        #: The proposal per landmark (empty without one), as :meth:`prefill` received it.
+        self.proposal: dict[str, Proposed] = {}
+        #: Proposal threshold (None without a proposal).
+        self.threshold: float | None = None
+        #: Re-picks and moves of proposed landmarks (an undo takes one back).
+        self.corrections = 0
+        self._as_proposed: set[str] = set()  # pre-filled and not changed since
+
+    # -- a proposal ------------------------------------------------------------------------------
+
+    def prefill(self, proposal: Any) -> list[str]:
+        """Set the landmarks ``proposal`` is confident of, after clearing everything.
+
+        Parameters
+        ----------
+        proposal : dkmp.proposal.Proposal
+            Or anything with ``landmarks`` (each with ``name``, ``position`` (3,) or None,
+            ``confidence``, ``reason``, ``source``) and ``threshold``.
+
+        Returns
+        -------
+        list of str
+            The names pre-filled (confidence at or above the threshold, with a position), in
+            order; the guided sequence goes on at the first landmark left open.  Pre-filling is
+            not a click: the picking time starts at the surgeon's first click.
+
+        Raises
+        ------
+        InputError
+            A proposed position that is not three finite numbers, or an unknown name.
+        """
+        self.reset()
+        threshold = float(proposal.threshold)
+        entries: dict[str, Proposed] = {}
+        for item in proposal.landmarks:
+            name = _check_name(item.name)
+            point = None if item.position is None else _check_point(name, item.position)
+            confidence = float(item.confidence)
+            filled = point is not None and confidence >= threshold
+            entries[name] = Proposed(
+                point, confidence, str(item.reason), str(getattr(item, "source", "")), filled
+            )
+            if filled:
+                self._points[name] = point.copy()
+                self._as_proposed.add(name)
+        self.proposal, self.threshold = entries, threshold
+        self.active = self._next_unset()
+        return [n for n in LANDMARK_NAMES if n in entries and entries[n].filled]
+
+    @property
+    def proposed(self) -> list[str]:
+        """The landmarks that still hold their proposed position (pre-filled, not re-picked
+        or moved since)."""
+        return [n for n in LANDMARK_NAMES if n in self._as_proposed]
+
+    @property
+    def prefilled(self) -> list[str]:
+        """The landmarks the proposal pre-filled (whether corrected since or not)."""
+        return [n for n in LANDMARK_NAMES if n in self.proposal and self.proposal[n].filled]
+
+    @property
+    def left_open(self) -> list[str]:
+        """The landmarks the proposal left for the surgeon (below the threshold)."""
+        return [n for n in LANDMARK_NAMES if n in self.proposal and not self.proposal[n].filled]
+
+    @property
+    def corrected(self) -> list[str]:
+        """The pre-filled landmarks the surgeon has re-picked or moved (even onto the same
+        point)."""
+        kept = set(self.proposed)
+        return [n for n in self.prefilled if n not in kept]
+
+    def is_proposed(self, name: str) -> bool:
+        """Whether landmark ``name`` holds its proposed position."""
+        return _check_name(name) in self.proposed
 
     def get(self, name: str) -> np.ndarray | None:
         """Landmark ``name`` (3,), or None while unset."""
@@ -142,6 +248,11 @@ class LandmarkSet:
     @property
     def can_undo(self) -> bool:
         return bool(self._history)
+
+    @property
+    def last_changed(self) -> str | None:
+        """The landmark of the latest change still in the history (None: none)."""
+        return self._history[-1].name if self._history else None
 
     # -- changes -------------------------------------------------------------------------------
 
@@ -185,7 +296,11 @@ class LandmarkSet:
 
     def _set(self, name: str, point: np.ndarray) -> str:
         previous = self._points[name]
-        self._history.append(_Change(name, previous, self.active))
+        corrected = name in self._as_proposed
+        self._history.append(_Change(name, previous, self.active, corrected))
+        if corrected:
+            self.corrections += 1
+            self._as_proposed.discard(name)
         self._points[name] = point
         self._touch()
         if self.active == name or self.active is None or self._points[self.active] is not None:
@@ -203,15 +318,48 @@ class LandmarkSet:
             return None
         change = self._history.pop()
         self._points[change.name] = change.before
+        if change.corrected:
+            self.corrections -= 1
+            self._as_proposed.add(change.name)
         self.active = change.name if change.before is None else change.active_before
         if self.active is None:
             self.active = self._next_unset()
         return change.name
 
-    def to_dict(self) -> dict[str, Any]:
-        """The landmarks set so far (lists, metres), the clicks and the time."""
+    def proposal_summary(self) -> dict[str, Any] | None:
+        """What the proposal did for this retraction (None without one): the landmarks
+        ``prefilled``, ``left_open`` (for the surgeon), ``corrected`` and still ``proposed``,
+        the ``corrections`` made, the ``threshold`` and per landmark its ``confidence``,
+        ``source`` and ``reason``."""
+        if not self.proposal:
+            return None
         return {
+            "threshold": self.threshold,
+            "prefilled": self.prefilled,
+            "left_open": self.left_open,
+            "proposed": self.proposed,
+            "corrected": self.corrected,
+            "corrections": self.corrections,
+            "landmarks": {
+                n: {
+                    "position": None if p.point is None else p.point.tolist(),
+                    "confidence": round(p.confidence, 4),
+                    "source": p.source,
+                    "reason": p.reason,
+                    "filled": p.filled,
+                }
+                for n, p in self.proposal.items()
+            },
+        }
+
+    def to_dict(self) -> dict[str, Any]:
+        """The landmarks set so far (lists, metres), the clicks and the time (and the
+        proposal's summary when pre-filled)."""
+        out = {
             "landmarks": {n: (None if p is None else p.tolist()) for n, p in self._points.items()},
             "clicks": self.clicks,
             "picking_seconds": self.picking_seconds,
         }
+        if self.proposal:
+            out["proposal"] = self.proposal_summary()
+        return out

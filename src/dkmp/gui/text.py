@@ -94,13 +94,16 @@ def verdict_text(verdict) -> str:
     )
 
 
-def picking_time_text(seconds: float | None, scenario: str | None) -> str:
-    """The landmark-selection time beside the paper's."""
+def picking_time_text(seconds: float | None, scenario: str | None, prefilled: bool = False) -> str:
+    """The landmark-selection time beside the paper's (``prefilled``: the landmarks came
+    from a proposal, so no click may be needed)."""
     paper = (
         f"paper: {PAPER_PICKING_SECONDS['phantom']:.0f} s on the phantom, "
         f"{PAPER_PICKING_SECONDS['ex-vivo']:.0f} s ex vivo"
     )
     if seconds is None:
+        if prefilled:
+            return f"Landmark selection: pre-filled, no click yet ({paper})"
         return f"Landmark selection: not started ({paper})"
     mine = f"{seconds:.1f} s"
     if scenario in PAPER_PICKING_SECONDS:

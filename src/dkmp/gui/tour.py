@@ -16,8 +16,16 @@ the tab's camera).  In order it
    screenshot ``gui-force.png``;
 6. cuts, and waits for the next step of the surgery (a new cloud, the landmarks cleared).
 
-``python -m dkmp.gui.tour --out docs/figures [--model DIR]`` runs it on the default model
-(or the one given) and writes the screenshots.
+:func:`prefill_tour` is the same retraction with the landmarks pre-filled from the landmark
+proposal (``SurgeonApp(..., propose=True)``): it checks that the confident landmarks are set
+and marked before any click, clicks only those left open, waits for the prediction, optionally
+corrects one proposed landmark by re-picking it (counted as a correction), confirms, checks
+the outcome and the logged proposal; screenshots ``gui-prefill.png`` (the pre-filled landmarks
+with the prediction) and ``gui-prefill-force.png``; then cuts and checks that the next step is
+pre-filled again, with the confirmed start carried over.
+
+``python -m dkmp.gui.tour --out docs/figures [--model DIR] [--propose]`` runs it on the default
+model (or the one given) and writes the screenshots.
 """
 
 from __future__ import annotations
@@ -82,6 +90,19 @@ def _wait_text(page: SurgeonPage, text: str) -> None:
 
 def _wait_message(page: SurgeonPage, text: str) -> str:
     return wait_for(lambda: text in page.app.message and page.app.message, 30, repr(text))
+
+
+def _robot_path_error(app: Any, reference: Any) -> float:
+    """Largest gap (m) between the robot's drawn path and the policy's mean moved to start at
+    the arm's tool, without its settling tail (what the executor runs)."""
+    from dkmp.execution.assisted import trim_settling_tail
+
+    tool = app.source.to_scene(app.source.surgery.robot.tool_pose()[0])
+    robot_path = app.drawer.drawn["prediction/robot"]
+    expected = trim_settling_tail(reference.mean - reference.mean[0] + tool)
+    if robot_path.shape != expected.shape:
+        return float("inf")
+    return float(np.abs(robot_path - expected).max())
 
 
 def tour(app: Any, page: SurgeonPage, shots: Path | None = None) -> dict[str, Any]:
@@ -171,11 +192,7 @@ def tour(app: Any, page: SurgeonPage, shots: Path | None = None) -> dict[str, An
     drawn = app.drawer.trajectory_points()
     report["in_distribution"] = bool(plan.verdict.in_distribution)
     report["trajectory_error_m"] = float(np.abs(drawn - reference.mean).max())
-    tool = app.source.to_scene(app.source.surgery.robot.tool_pose()[0])
-    robot_path = app.drawer.drawn["prediction/robot"]
-    report["robot_path_error_m"] = float(
-        np.abs(robot_path - (reference.mean - reference.mean[0] + tool)).max()
-    )
+    report["robot_path_error_m"] = _robot_path_error(app, reference)
     report["confirm_enabled"] = confirm_button().is_enabled()
     report["arrows_drawn"] = sorted(k for k in app.drawer.drawn if k.startswith("feature/"))
     if shots is not None:
@@ -212,6 +229,143 @@ def tour(app: Any, page: SurgeonPage, shots: Path | None = None) -> dict[str, An
     return report
 
 
+#: The "Pick again" button of each landmark (the first word of its title).
+REPICK_BUTTON = {
+    "start": "Lowest",
+    "left": "Left",
+    "right": "Right",
+    "next": "Next",
+    "grasp": "Grasping",
+}
+
+
+def prefill_tour(
+    app: Any,
+    page: SurgeonPage,
+    shots: Path | None = None,
+    correct: str | None = None,
+    next_step: bool = True,
+) -> dict[str, Any]:
+    """Drive ``page`` through one retraction with pre-filled landmarks (module docstring).
+
+    Parameters
+    ----------
+    app : SurgeonApp
+        Live, with ``propose=True``, loaded.
+    page : SurgeonPage
+        A tab on it that controls.
+    shots : Path, optional
+        Directory for ``gui-prefill.png`` and ``gui-prefill-force.png``; None takes none.
+    correct : str, optional
+        A landmark to re-pick (at the cloud point nearest to its true position) once the
+        prediction is shown: the surgeon's correction.
+    next_step : bool
+        Cut afterwards and check the next step's pre-fill.
+
+    Returns
+    -------
+    dict
+        ``prefilled``, ``left_open``, ``clicks_before_plan`` (landmark clicks when the first
+        prediction showed), ``marked_on_page`` (the list says "proposed (confidence ...)"),
+        ``proposal_error_mm`` (pre-filled landmarks from the true ones), ``in_distribution``,
+        ``confirm_enabled``, ``trajectory_error_m``, ``robot_path_error_m``, ``corrections``
+        and ``corrections_on_page``, ``outcome``, ``outcome_on_page``, ``logged`` (the log's
+        ``proposal``, ``corrections`` and ``clicks`` of the retraction), ``next_step`` (its
+        step, pre-filled landmarks and the start's source) and ``seconds`` per stage.
+    """
+    from playwright.sync_api import expect
+
+    from dkmp.gui.app import Phase
+
+    report: dict[str, Any] = {"seconds": {}}
+    t0 = time.perf_counter()
+
+    def stage(name: str) -> None:
+        report["seconds"][name] = round(time.perf_counter() - t0, 2)
+
+    def confirm_button():
+        return page.page.get_by_role("button", name="Confirm", exact=True).first
+
+    page.camera()
+    page.dismiss_notices(wait=3.0)
+    marks = app.landmarks
+    wait_for(lambda: marks.proposal or app.proposal_error, STEP_TIMEOUT, "the proposal")
+    if app.proposal_error:
+        raise RuntimeError(f"the proposal failed: {app.proposal_error}")
+    report["prefilled"], report["left_open"] = marks.prefilled, marks.left_open
+    exact = app.view.exact
+    report["proposal_error_mm"] = {
+        n: float(np.linalg.norm(marks.get(n) - exact[LANDMARK_INDEX[n]]) * 1e3)
+        for n in report["prefilled"]
+    }
+    _wait_text(page, "Pre-filled from the proposal")
+    report["marked_on_page"] = "proposed (confidence" in page.text()
+    stage("proposed")
+    aim = _intended(app)
+    for name in report["left_open"]:
+        _click(page, name, aim[name])
+    plan = wait_for(lambda: app.phase is Phase.PLANNED and app.plan, STEP_TIMEOUT, "the plan")
+    report["clicks_before_plan"] = marks.clicks
+    expect(confirm_button()).to_be_enabled(timeout=STEP_TIMEOUT * 1e3)
+    report["in_distribution"] = bool(plan.verdict.in_distribution)
+    if shots is not None:
+        page.dismiss_notices()
+        page.screenshot(shots / "gui-prefill.png")
+    stage("planned")
+    if correct is not None:
+        page.press(REPICK_BUTTON[correct])
+        _click(page, correct, aim[correct])
+        plan = wait_for(
+            lambda: app.phase is Phase.PLANNED and app.plan, STEP_TIMEOUT, "the corrected plan"
+        )
+        expect(confirm_button()).to_be_enabled(timeout=STEP_TIMEOUT * 1e3)
+        _wait_text(page, f"Corrections: {marks.corrections}")
+        stage("corrected")
+    report["corrections"] = marks.corrections
+    report["corrections_on_page"] = f"Corrections: {marks.corrections}" in page.text()
+    landmarks = marks.as_array()
+    reference = app.policy.predict(landmarks)
+    report["trajectory_error_m"] = float(
+        np.abs(app.drawer.trajectory_points() - reference.mean).max()
+    )
+    report["robot_path_error_m"] = _robot_path_error(app, reference)
+    report["confirm_enabled"] = confirm_button().is_enabled()
+    page.press("Confirm")
+    wait_for(lambda: app.phase is Phase.EXECUTED, STEP_TIMEOUT, "the retraction to end")
+    stage("executed")
+    outcome = app.outcome
+    report["outcome"] = outcome.to_dict()
+    _wait_text(page, "Outcome record")
+    report["outcome_on_page"] = outcome.stop_reason in page.text()
+    entry = app.log.retractions[-1]
+    report["logged"] = {k: entry.get(k) for k in ("proposal", "corrections", "clicks")}
+    report["logged_outcome"] = entry["outcome"]
+    if shots is not None:
+        page.page.get_by_text("Wrist force against the limit").first.evaluate(
+            "element => element.scrollIntoView({block: 'start'})"
+        )
+        time.sleep(1.0)
+        page.dismiss_notices()
+        page.screenshot(shots / "gui-prefill-force.png")
+    if next_step:
+        page.press("Cut at the next dissection point")
+        wait_for(
+            lambda: app.phase in (Phase.PICKING, Phase.PLANNED) and app.view.step == 1,
+            STEP_TIMEOUT,
+            "the next step",
+        )
+        wait_for(lambda: marks.proposal, STEP_TIMEOUT, "the next step's proposal")
+        report["next_step"] = {
+            "step": app.view.step,
+            "prefilled": marks.prefilled,
+            "left_open": marks.left_open,
+            "start_source": marks.proposal["start"].source,
+            "corrections": marks.corrections,
+        }
+        stage("next step")
+    return report
+
+
 def main(argv: list[str] | None = None) -> int:
     """``python -m dkmp.gui.tour``: the tour on a model, writing the screenshots."""
     from dkmp.gui.app import SurgeonApp
@@ -224,6 +378,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--model", type=Path, default=None, help="default: the default model")
     parser.add_argument("--scenario", choices=("phantom", "ex-vivo"), default="phantom")
     parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument(
+        "--propose",
+        action="store_true",
+        help="the pre-filled tour (prefill_tour): landmarks from the proposal, one corrected",
+    )
+    parser.add_argument(
+        "--correct",
+        choices=LANDMARK_NAMES,
+        default="grasp",
+        help="with --propose: the landmark re-picked as the surgeon's correction (grasp)",
+    )
     args = parser.parse_args(argv)
 
     def load():
@@ -237,13 +402,22 @@ def main(argv: list[str] | None = None) -> int:
 
     label = str(args.model) if args.model else "default model"
     source = LiveSource(args.scenario, args.seed, steps=3)
-    with SurgeonApp(source, load, label, port=0, log_path=None) as app:
+    with SurgeonApp(source, load, label, port=0, log_path=None, propose=args.propose) as app:
         if not app.wait_ready(timeout=900):
             print(f"the page did not load: {app.model_error or app.message}", file=sys.stderr)
             return 1
         with Browser() as browser:
-            report = tour(app, browser.open(app), shots=args.out)
-    for key in ("pick_error_mm", "trajectory_error_m", "seconds"):
+            page = browser.open(app)
+            if args.propose:
+                report = prefill_tour(app, page, shots=args.out, correct=args.correct)
+            else:
+                report = tour(app, page, shots=args.out)
+    keys = (
+        ("prefilled", "left_open", "proposal_error_mm", "clicks_before_plan", "corrections")
+        if args.propose
+        else ("pick_error_mm",)
+    )
+    for key in (*keys, "trajectory_error_m", "seconds"):
         print(f"{key}: {report[key]}")
     print(f"outcome: {report['outcome']['stop_reason']}: {report['outcome']['message']}")
     return 0

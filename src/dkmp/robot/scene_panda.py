@@ -154,4 +154,25 @@ def panda_scene(spec, config=None, camera=None, tool: PandaTool | None = None):
     config = replace(config or DEFAULT_SCENE_CONFIG, timestep=PANDA_TIMESTEP)
     tool = tool or PandaTool()
     scene = build_scene(spec, config, camera or DEFAULT_CAMERA, tool=tool)
+    _label_tool_geoms(scene, tool.prefix)
     return scene, SimulatedPanda(tool._arm(scene.data), scene)
+
+
+def _label_tool_geoms(scene, prefix: str) -> None:
+    """Give the arm's grasper the segmentation ids of the demonstrations' grasper (its geoms
+    are named ``prefix + "grasper_tip"`` ..., which the scene's name lookup does not know), so
+    the camera's segmentation shows it as it showed the demonstrations' tool (the landmark
+    proposer finds the grasping point by it).  The arm's links stay background."""
+    from dkmp.sim.objects import OBJECT_IDS
+
+    model = scene.model
+    table = scene._seg_table
+    for gid in range(min(model.ngeom, len(table))):
+        name = model.geom(gid).name or ""
+        if not name.startswith(prefix):
+            continue
+        base = name[len(prefix) :]
+        if base == "grasper_tip":
+            table[gid] = OBJECT_IDS["grasper_tip"]
+        elif base.startswith("grasper_"):
+            table[gid] = OBJECT_IDS["grasper"]
