@@ -184,7 +184,8 @@ def test_short_surgery_with_proposed_landmarks_counts_the_clicks(small_model, tm
         proposal = r["proposal"]
         low = proposal["low_confidence"]
         assert r["click_rounds"] == 1  # --allow-ood: the first round is executed
-        assert r["clicks"] == len(low) == 5 - len(r["landmarks_proposed"])
+        assert r["clicks"] == r["clicks_first_round"] == len(low)
+        assert r["clicks"] == 5 - len(r["landmarks_proposed"])
         assert set(r["landmarks_proposed"]) == set(proposal["landmarks"]) - set(low)
         for name in r["landmarks_proposed"]:
             assert r["landmarks_error_mm"][name] < 5.0, (name, r["landmarks_error_mm"])
@@ -196,7 +197,8 @@ def test_short_surgery_with_proposed_landmarks_counts_the_clicks(small_model, tm
     summary = trial["summary"]["phantom"]
     clicks = [r["clicks"] for r in retractions]
     assert summary["clicks_mean"] == np.mean(clicks) and summary["clicks_total"] == sum(clicks)
-    assert summary["clicks_histogram"][clicks[0]] >= 1
+    assert summary["clicks_first_round_mean"] == np.mean(clicks)
+    assert summary["clicks_first_round_histogram"][clicks[0]] >= 1
     assert summary["proposed_fraction"]["start"] >= 0.5
     report = (out / "report.md").read_text()
     assert "## Proposed landmarks" in report and "clicks per retraction" in report

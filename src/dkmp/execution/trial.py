@@ -16,7 +16,9 @@ retractions).  Every step:
    only the others (from the second retraction on the start is the one confirmed at the first:
    the liver bed does not move); a proposed set that fails validation, or that the envelope
    check refuses, the surgeon clicks anew in full at the next round.  Every retraction records
-   which landmarks were proposed and how many clicks it took;
+   the proposal, which landmarks it executed as proposed (``landmarks_proposed``) and the
+   clicks it took (``clicks_first_round``: those the proposal left; ``clicks``: with the
+   re-click rounds);
 3. DKMP predicts (timed);
 4. the simulated Panda executes the prediction under the scenario's force limit
    (:class:`dkmp.execution.executor.Executor`), while the scene is watched every control
@@ -449,7 +451,7 @@ def _one_retraction(
         t0 = time.perf_counter()
         proposal = propose_for(obs, surgery.camera, config.confidence_threshold, known_start)
         proposal_ms = (time.perf_counter() - t0) * 1e3
-    rounds, predict_ms, clicks = 0, [], 0
+    rounds, predict_ms, clicks, first_clicks = 0, [], 0, 0
     proposed: list[str] = []
     while True:
         rounds += 1
@@ -459,6 +461,8 @@ def _one_retraction(
             # The first round confirms the proposal; after a refusal the surgeon clicks anew.
             used, proposed = combine_landmarks(proposal, clicked)
         clicks += len(LANDMARK_NAMES) - len(proposed)
+        if rounds == 1:
+            first_clicks = clicks
         assistance = surgery.predict(policy, used)
         predict_ms.append(assistance.predict_seconds * 1e3)
         if assistance.in_distribution or config.allow_ood or rounds >= config.surgeon.click_rounds:
@@ -501,6 +505,7 @@ def _one_retraction(
             zip(LANDMARK_NAMES, (np.linalg.norm(used - obs.exact, axis=1) * 1e3).tolist())
         ),
         "clicks": clicks,
+        "clicks_first_round": first_clicks,
         "proposal": None
         if proposal is None
         else {

@@ -311,8 +311,9 @@ def run_trial_command(args: argparse.Namespace) -> int:
         )
         if args.landmarks == "proposed" and s["clicks_mean"] is not None:
             print(
-                f"{scenario}: landmarks proposed, {s['clicks_mean']:.2f} clicks per retraction "
-                f"(clicking all: 5), {s['retractions_without_click']} of {s['retractions']} "
+                f"{scenario}: landmarks proposed: {s['clicks_first_round_mean']:.2f} clicks per "
+                f"retraction in the first round (all five: 5), {s['clicks_mean']:.2f} with the "
+                f"re-click rounds; {s['retractions_without_click']} of {s['retractions']} "
                 "retractions without a click"
             )
     print(f"report → {args.out / 'report.md'} ({wall / 60:.1f} min)")

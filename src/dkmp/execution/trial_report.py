@@ -77,6 +77,7 @@ def landmark_summary(rs: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
     """Clicks and proposals of a list of retractions (see :func:`summarize`)."""
     n = len(rs)
     clicks = np.array([r.get("clicks", 5 * r.get("click_rounds", 1)) for r in rs], float)
+    first = np.array([r.get("clicks_first_round", 5) for r in rs], float)
     proposed = [set(r.get("landmarks_proposed") or []) for r in rs]
     with_proposal = [r for r in rs if r.get("proposal")]
     errors: dict[str, dict[str, float | None]] = {}
@@ -94,7 +95,8 @@ def landmark_summary(rs: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
     return {
         "clicks_mean": float(clicks.mean()) if n else None,
         "clicks_total": int(clicks.sum()),
-        "clicks_histogram": [int((clicks == c).sum()) for c in range(6)],
+        "clicks_first_round_mean": float(first.mean()) if n else None,
+        "clicks_first_round_histogram": [int((first == c).sum()) for c in range(6)],
         "retractions_without_click": int((clicks == 0).sum()),
         "proposed_fraction": {
             name: (sum(name in p for p in proposed) / len(with_proposal)) if with_proposal else None
@@ -113,9 +115,11 @@ def summarize(scenario: str, surgeries: Sequence[Mapping[str, Any]]) -> dict[str
         Counts per class, successes, rate and its Wilson interval, the paper's, prediction
         times (ms), stop reasons and fault kinds, failures per rating part, click rounds,
         refusals, surgeries separated, simulated and wall time; the clicks per retraction
-        (``clicks_mean``, ``clicks_total``, ``clicks_histogram`` of 0..5 clicks,
+        (``clicks_first_round_mean`` and its ``clicks_first_round_histogram`` of 0..5: the
+        clicks of the first round, i.e. those the proposal left; ``clicks_mean`` and
+        ``clicks_total`` with the re-click rounds after refusals;
         ``retractions_without_click``) and, with proposed landmarks, how often each was
-        proposed (``proposed_fraction``) and how far the proposed ones were from the exact
+        executed as proposed (``proposed_fraction``) and how far those were from the exact
         landmarks (``proposed_error_mm``).
     """
     rs = retractions_of(surgeries)
@@ -253,18 +257,20 @@ def render_markdown(
             "an executed retraction is carried over.  A refused round is clicked anew in full "
             "(5 clicks).",
             "",
-            "| scenario | clicks per retraction (mean) | retractions with 0 / 1 / 2 / 3 / 4 / 5 "
-            "clicks | without a click | proposed: " + " / ".join(LANDMARK_NAMES) + " |",
-            "|---|---|---|---|---|",
+            "| scenario | clicks per retraction, first round (mean; all five: 5) | retractions "
+            "with 0 / 1 / 2 / 3 / 4 / 5 first-round clicks | with the re-click rounds (mean) | "
+            "without a click | executed as proposed: " + " / ".join(LANDMARK_NAMES) + " |",
+            "|---|---|---|---|---|---|",
         ]
         for scenario, s in summaries.items():
             if s["clicks_mean"] is None:
                 continue
             frac = " / ".join(_pct(s["proposed_fraction"][n]) for n in LANDMARK_NAMES)
-            hist = " / ".join(str(c) for c in s["clicks_histogram"])
+            hist = " / ".join(str(c) for c in s["clicks_first_round_histogram"])
             lines.append(
-                f"| {scenario} | {s['clicks_mean']:.2f} (clicking all: 5) | {hist} | "
-                f"{s['retractions_without_click']} of {s['retractions']} | {frac} |"
+                f"| {scenario} | {s['clicks_first_round_mean']:.2f} | {hist} | "
+                f"{s['clicks_mean']:.2f} | {s['retractions_without_click']} of "
+                f"{s['retractions']} | {frac} |"
             )
         lines += [
             "",
