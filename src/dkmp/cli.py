@@ -66,7 +66,7 @@ class UsageError(InputError):
 # -- argument types ---------------------------------------------------------------------------
 
 
-def _usable_cores() -> int:
+def usable_cores() -> int:
     try:
         return len(os.sched_getaffinity(0))
     except AttributeError:  # not on Linux
@@ -132,13 +132,13 @@ def default_threads(environ: Mapping[str, str] | None = None) -> int:
         wanted = int(environ.get("OMP_NUM_THREADS", "1"))
     except ValueError:
         wanted = 1
-    return max(1, min(wanted, _usable_cores()))
+    return max(1, min(wanted, usable_cores()))
 
 
 def _set_threads(n: int | None) -> None:
     import torch
 
-    torch.set_num_threads(default_threads() if n is None else min(n, _usable_cores()))
+    torch.set_num_threads(default_threads() if n is None else min(n, usable_cores()))
 
 
 def _training_config(args: argparse.Namespace):
@@ -689,7 +689,7 @@ def _add_common(p: argparse.ArgumentParser, seed: bool = True) -> None:
 
 
 def _add_training(p: argparse.ArgumentParser) -> None:
-    cores = _usable_cores()
+    cores = usable_cores()
     p.add_argument(
         "--epochs",
         type=bounded_int(1, EPOCHS_MAX),
@@ -904,7 +904,7 @@ def build_parser() -> _Parser:
         default="sim",
         help="sim: the MuJoCo simulator (default); toy: dkmp.synthetic, seconds",
     )
-    cores = _usable_cores()
+    cores = usable_cores()
     p.add_argument(
         "--workers",
         type=bounded_int(1, cores),

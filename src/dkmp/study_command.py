@@ -16,10 +16,10 @@ from pathlib import Path
 
 def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """Add the ``study`` subcommand to ``subparsers`` and return its parser."""
-    from dkmp.cli import SEEDS_MAX, _usable_cores, bounded_int, path_type, seed_type
+    from dkmp.cli import SEEDS_MAX, bounded_int, path_type, seed_type, usable_cores
     from dkmp.methods import METHODS
 
-    cores = _usable_cores()
+    cores = usable_cores()
     p = subparsers.add_parser(
         "study",
         help="learning curves, few-shot transfer phantom → ex vivo, endpoint-region coverage",

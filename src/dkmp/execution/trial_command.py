@@ -22,27 +22,6 @@ TRIAL_SCENARIOS = ("phantom", "ex-vivo", "both")
 DEFAULT_MAX_RETRACTIONS = 20
 
 
-def _cores() -> int:
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        return os.cpu_count() or 1
-
-
-def _bounded(low: int, high: int):
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-        if not low <= value <= high:
-            raise argparse.ArgumentTypeError(f"expected a number from {low} to {high}, got {text}")
-        return value
-
-    parse.__name__ = "whole number"
-    return parse
-
-
 class _KeepTables(argparse.HelpFormatter):
     """Reflows the description paragraph by paragraph, and keeps a paragraph whose lines start
     with two spaces (a table) as it is written."""
@@ -72,7 +51,9 @@ def _table(rows: list[tuple[str, str]], width: int = 78) -> str:
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``trial`` and ``teleop`` subcommands to ``subparsers``."""
-    cores = _cores()
+    from dkmp.cli import bounded_int, seed_type, unit_interval, usable_cores
+
+    cores = usable_cores()
     p = subparsers.add_parser(
         "trial",
         help="simulated surgeries with the robotic assistance (the paper's Sec. IV.B)",
@@ -100,13 +81,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--surgeries",
-        type=_bounded(1, 100),
+        type=bounded_int(1, 100),
         default=5,
         help="surgeries per scenario, 1..100 (default 5, as in the paper)",
     )
     p.add_argument(
         "--max-retractions",
-        type=_bounded(1, 200),
+        type=bounded_int(1, 200),
         default=DEFAULT_MAX_RETRACTIONS,
         help="retractions at most per surgery, 1..200 (default "
         f"{DEFAULT_MAX_RETRACTIONS}; a gallbladder not separated by then is reported)",
@@ -117,13 +98,28 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="execute predictions for scenes outside the model's training envelope (else they "
         "are refused after the surgeon's re-clicks, and count as failed retractions)",
     )
-    p.add_argument("--seed", type=_bounded(0, 2**32 - 1), default=0, help="seed (default 0)")
+    p.add_argument(
+        "--landmarks",
+        choices=("clicked", "proposed"),
+        default="clicked",
+        help="clicked (default): the simulated surgeon clicks all five landmarks; proposed: "
+        "the landmark proposal (dkmp.proposal) gives the confident ones and the surgeon clicks "
+        "only the others (the report counts the clicks per retraction)",
+    )
+    p.add_argument(
+        "--confidence-threshold",
+        type=unit_interval,
+        default=None,
+        help="with --landmarks proposed: landmarks proposed below this confidence are clicked "
+        "(0..1, default 0.5)",
+    )
+    p.add_argument("--seed", type=seed_type, default=0, help="seed (default 0)")
     p.add_argument(
         "--out", type=Path, default=Path("runs/trial"), help="output directory (runs/trial)"
     )
     p.add_argument(
         "--workers",
-        type=_bounded(1, cores),
+        type=bounded_int(1, cores),
         default=min(2, cores),
         help=f"surgeries simulated side by side, 1..{cores} (default {min(2, cores)}); the "
         "results do not depend on it",
@@ -196,7 +192,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         action="store_true",
         help="append to a file that stores a train/val/test split, removing the split",
     )
-    p.add_argument("--seed", type=_bounded(0, 2**32 - 1), default=0, help="seed (default 0)")
+    p.add_argument("--seed", type=seed_type, default=0, help="seed (default 0)")
     p.add_argument("--keys", action="store_true", help="list the keys and actions, then exit")
     p.set_defaults(func=run_teleop_command)
 
@@ -255,6 +251,8 @@ def run_trial_command(args: argparse.Namespace) -> int:
     from dkmp.scenario import SCENARIOS
 
     scenarios = SCENARIOS if args.scenario == "both" else (args.scenario,)
+    if args.confidence_threshold is not None and args.landmarks != "proposed":
+        raise InputError("--confidence-threshold: only with --landmarks proposed")
     models = parse_models(args.model, scenarios)
     inputs = {}
     for scenario, path in models.items():
@@ -279,16 +277,24 @@ def run_trial_command(args: argparse.Namespace) -> int:
         seed=args.seed,
         surgeon=replace(SurgeonConfig(), max_retractions=args.max_retractions),
         allow_ood=args.allow_ood,
+        landmarks=args.landmarks,
+        **(
+            {}
+            if args.confidence_threshold is None
+            else {"confidence_threshold": args.confidence_threshold}
+        ),
     )
     counts = {s: 0 for s in scenarios}
 
     def progress(event: dict) -> None:
         counts[event["scenario"]] += 1
         verdict = "successful" if event["success"] else "failed"
+        clicks = f", {event['clicks']} clicks" if args.landmarks == "proposed" else ""
         say(
             f"{event['scenario']} surgery {event['surgery'] + 1}/{args.surgeries}, retraction "
             f"{event['retraction'] + 1}: next point {event['next_class']} → "
-            f"{event['stop_reason']}, {verdict} (dissected {100 * event['progress']:.0f} %)"
+            f"{event['stop_reason']}, {verdict} (dissected {100 * event['progress']:.0f} %"
+            f"{clicks})"
         )
 
     def done(surgery: dict) -> None:
@@ -319,6 +325,13 @@ def run_trial_command(args: argparse.Namespace) -> int:
             f"95 % CI {100 * s['wilson_95'][0]:.0f}–{100 * s['wilson_95'][1]:.0f} %) in "
             f"{s['surgeries']} surgeries; paper {paper['successful']}/{paper['retractions']}"
         )
+        if args.landmarks == "proposed" and s["clicks_mean"] is not None:
+            print(
+                f"{scenario}: landmarks proposed: {s['clicks_first_round_mean']:.2f} clicks per "
+                f"retraction in the first round (all five: 5), {s['clicks_mean']:.2f} with the "
+                f"re-click rounds; {s['retractions_without_click']} of {s['retractions']} "
+                "retractions without a click"
+            )
     print(f"report → {args.out / 'report.md'} ({wall / 60:.1f} min)")
     return 0
 

@@ -24,9 +24,9 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
         description="Simulate gallbladder retractions by a scripted expert and write them to an "
         "HDF5 dataset with the paper's split.",
     )
-    from dkmp.cli import DEMOS_MAX, _usable_cores, bounded_int, path_type, seed_type
+    from dkmp.cli import DEMOS_MAX, bounded_int, path_type, seed_type, usable_cores
 
-    cores = _usable_cores()
+    cores = usable_cores()
     p.add_argument("--scenario", choices=("phantom", "ex-vivo"), required=True)
     p.add_argument(
         "--demos",
