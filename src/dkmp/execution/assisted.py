@@ -250,7 +250,6 @@ class AssistedSurgery:
         from dkmp.robot.scene_panda import panda_scene
         from dkmp.sim.generate import plan_dataset, scenario_salt
         from dkmp.sim.operators import get_profile
-        from dkmp.sim.scene import SceneSpec
 
         check_scenario(scenario)
         seed = check_int("seed", seed, 0, 2**32 - 1)
@@ -274,18 +273,7 @@ class AssistedSurgery:
         base = [seed, scenario_salt(scenario, ASSIST_STREAM), 1]
         self._camera_rng = np.random.default_rng(base + [2])
         self._click_rng = np.random.default_rng(base + [3])
-        first = plan.steps[0]
-        self.scene, self.robot = panda_scene(
-            SceneSpec(
-                scenario=scenario,
-                specimen=plan.specimen,
-                progress=plan.start_progress,
-                grasp_u=first.grasp_u,
-                grasp_fraction=first.grasp_fraction,
-                next_u=2.0 * first.next_s - 1.0,
-                offset=plan.offset,
-            )
-        )
+        self.scene, self.robot = panda_scene(plan.first_scene_spec())
         exact = RigidTransform.from_matrix(
             self.robot.base_from_world, "base", "scene", "the simulated scene (exact)"
         )

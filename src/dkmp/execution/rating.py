@@ -332,7 +332,7 @@ def measure_demonstrator_tension(
     from dkmp.sim.expert import DemonstrationFault, ExpertConfig, plan_retraction, retract
     from dkmp.sim.generate import plan_dataset, scenario_salt
     from dkmp.sim.operators import get_profile
-    from dkmp.sim.scene import GRASP_SETTLE_TIME, SceneSpec, build_scene
+    from dkmp.sim.scene import GRASP_SETTLE_TIME, build_scene
     from dkmp.sim.surgery import CUT_HOLD_TIME, relax_and_release
 
     check_scenario(scenario)
@@ -347,18 +347,7 @@ def measure_demonstrator_tension(
         plan = plan_dataset(scenario, steps_per_episode, seed + e, stream="tension-reference")[0]
         rng = np.random.default_rng([seed + e, scenario_salt(scenario, "tension-reference"), 9])
         profile = get_profile(plan.operator)
-        first = plan.steps[0]
-        scene = build_scene(
-            SceneSpec(
-                scenario=scenario,
-                specimen=plan.specimen,
-                progress=plan.start_progress,
-                grasp_u=first.grasp_u,
-                grasp_fraction=first.grasp_fraction,
-                next_u=2.0 * first.next_s - 1.0,
-                offset=plan.offset,
-            )
-        )
+        scene = build_scene(plan.first_scene_spec())
         try:
             for k, step in enumerate(plan.steps):
                 if k > 0:

@@ -92,6 +92,19 @@ class EpisodePlan:
     operator: str
     steps: tuple[StepPlan, ...]
 
+    def first_scene_spec(self) -> SceneSpec:
+        """The scene at the surgery's start, grasped as its first step plans."""
+        first = self.steps[0]
+        return SceneSpec(
+            scenario=self.scenario,
+            specimen=self.specimen,
+            progress=self.start_progress,
+            grasp_u=first.grasp_u,
+            grasp_fraction=first.grasp_fraction,
+            next_u=2.0 * first.next_s - 1.0,
+            offset=self.offset,
+        )
+
 
 @dataclass(frozen=True)
 class EpisodeStreams:
@@ -176,17 +189,8 @@ def run_episode(
     config : EpisodeConfig
     """
     profile = get_profile(plan.operator)
-    first = plan.steps[0]
     scene = build_scene(
-        SceneSpec(
-            scenario=plan.scenario,
-            specimen=plan.specimen,
-            progress=plan.start_progress,
-            grasp_u=first.grasp_u,
-            grasp_fraction=first.grasp_fraction,
-            next_u=2.0 * first.next_s - 1.0,
-            offset=plan.offset,
-        ),
+        plan.first_scene_spec(),
         config.scene,
         config.camera,
     )
