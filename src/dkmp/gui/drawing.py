@@ -234,6 +234,22 @@ class SceneDrawer:
         self.handles[key] = handle
         return handle
 
+    def _polyline(
+        self, key: str, points: np.ndarray, color: tuple[int, int, int], thickness: float
+    ) -> None:
+        """Draw ``points`` (K, 3) as the line ``/key`` and remember them as drawn."""
+        points = np.asarray(points, float)
+        self._put(
+            key,
+            self.scene.add_line_segments(
+                f"/{key}",
+                points=polyline_segments(points).astype(np.float32),
+                colors=color,
+                thickness=thickness,
+            ),
+        )
+        self.drawn[key] = points.copy()
+
     def remove(self, prefix: str) -> None:
         """Remove every drawn node whose key starts with ``prefix``."""
         keys = [k for k in self.handles if k.startswith(prefix)]
@@ -381,16 +397,7 @@ class SceneDrawer:
         and (live) the path the robot will follow from its grasper."""
         self.remove("prediction")
         mean = np.asarray(mean, float)
-        self._put(
-            "prediction/mean",
-            self.scene.add_line_segments(
-                "/prediction/mean",
-                points=polyline_segments(mean).astype(np.float32),
-                colors=TRAJECTORY_COLOR,
-                thickness=0.5 * self.r,
-            ),
-        )
-        self.drawn["prediction/mean"] = mean.copy()
+        self._polyline("prediction/mean", mean, TRAJECTORY_COLOR, 0.5 * self.r)
         vertices, faces = band_mesh(mean, cov, max_radius=MAX_BAND_RADIUS)
         self._put(
             "prediction/band",
@@ -444,29 +451,11 @@ class SceneDrawer:
         )
         self.drawn["prediction/endpoint"] = np.asarray(endpoint, float).copy()
         if robot_path is not None:
-            self._put(
-                "prediction/robot",
-                self.scene.add_line_segments(
-                    "/prediction/robot",
-                    points=polyline_segments(robot_path).astype(np.float32),
-                    colors=ROBOT_PATH_COLOR,
-                    thickness=0.25 * self.r,
-                ),
-            )
-            self.drawn["prediction/robot"] = np.asarray(robot_path, float).copy()
+            self._polyline("prediction/robot", robot_path, ROBOT_PATH_COLOR, 0.25 * self.r)
 
     def demonstrated(self, positions: np.ndarray) -> None:
         """A recorded scene's demonstrated retraction (for comparison)."""
-        self._put(
-            "demonstrated",
-            self.scene.add_line_segments(
-                "/demonstrated",
-                points=polyline_segments(positions).astype(np.float32),
-                colors=(120, 120, 120),
-                thickness=0.35 * self.r,
-            ),
-        )
-        self.drawn["demonstrated"] = np.asarray(positions, float).copy()
+        self._polyline("demonstrated", positions, (120, 120, 120), 0.35 * self.r)
 
     def trajectory_points(self) -> np.ndarray | None:
         """The mean trajectory (T, 3) as sent to the browser (from the scene node itself)."""
@@ -496,16 +485,7 @@ class SceneDrawer:
             ),
         )
         if len(executed) >= 2:
-            self._put(
-                "motion/path",
-                self.scene.add_line_segments(
-                    "/motion/path",
-                    points=polyline_segments(executed).astype(np.float32),
-                    colors=EXECUTED_COLOR,
-                    thickness=0.5 * self.r,
-                ),
-            )
-            self.drawn["motion/path"] = np.asarray(executed, float).copy()
+            self._polyline("motion/path", executed, EXECUTED_COLOR, 0.5 * self.r)
         if membrane is not None:
             vertices, faces = membrane
             self._put(
