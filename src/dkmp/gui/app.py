@@ -695,6 +695,9 @@ class SurgeonApp:
                     )
                 for client in self.server.get_clients().values():
                     self._aim_camera(client)
+                # The panel with the new phase, in the same locked step (wait_ready and the
+                # other tabs never see the phase ahead of its page).
+                self._refresh()
         if getattr(self.source, "kind", "") == "recorded":
             self.drawer.demonstrated(self.source.demonstrated)
         self._refresh()
@@ -1172,8 +1175,9 @@ class SurgeonApp:
         """Block until the scene and the model are loaded (or failed); True when both loaded."""
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
-            if self.model_ready.is_set() and self.phase is not Phase.LOADING:
-                return self.policy is not None and self.phase is not Phase.FAILED
+            with self._lock:  # a state change and its panel refresh are one locked step
+                if self.model_ready.is_set() and self.phase is not Phase.LOADING:
+                    return self.policy is not None and self.phase is not Phase.FAILED
             time.sleep(0.05)
         return False
 
