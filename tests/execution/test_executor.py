@@ -234,3 +234,53 @@ def test_a_guide_faster_than_the_speed_limit_is_stopped():
     assert out.stop_reason == "fault" and out.fault == "speed_limit", out.summary()
     assert robot.commands == [] and robot.holds == 1
     assert "0.051 m/s" in out.message
+
+
+class _FailingGuide(_LineGuide):
+    """A line guide whose input fails after ``after`` targets (a teleoperator's device, say)."""
+
+    def __init__(self, step: float, after: int, error: BaseException) -> None:
+        super().__init__(step)
+        self.after, self.error = after, error
+
+    def next_target(self, position, force):
+        if self.k >= self.after:
+            raise self.error
+        return super().next_target(position, force)
+
+
+def test_a_failing_guide_ends_in_a_safe_hold_with_its_reason():
+    robot = FakeTissueRobot(a=3000.0, b=20.0)
+    guide = _FailingGuide(0.01 * robot.period, 5, OSError(5, "the gamepad went away"))
+    out = Executor(robot, safety_config("phantom"), AutoTrigger()).run(guide)
+    assert out.stop_reason == "fault" and out.fault == "guide_error", out.summary()
+    assert "the gamepad went away" in out.message
+    assert len(robot.commands) == 5 and robot.holds == 1
+
+
+def test_a_guide_that_fails_to_start_moves_nothing():
+    class NoStart(_LineGuide):
+        def begin(self, tool, dt):
+            raise RuntimeError("no device")
+
+    robot = FakeTissueRobot()
+    out = Executor(robot, safety_config("phantom"), AutoTrigger()).run(NoStart(1e-5))
+    assert out.stop_reason == "fault" and out.fault == "guide_error" and not out.moved
+    assert robot.commands == [] and robot.holds == 0
+
+
+def test_an_interrupt_during_the_motion_holds_the_arm_and_goes_on():
+    robot = FakeTissueRobot(a=3000.0, b=20.0)
+    guide = _FailingGuide(0.01 * robot.period, 3, KeyboardInterrupt())
+    with pytest.raises(KeyboardInterrupt):
+        Executor(robot, safety_config("phantom"), AutoTrigger()).run(guide)
+    assert len(robot.commands) == 3 and robot.holds == 1
+
+
+def test_a_nan_reading_leaves_the_peak_force_of_the_finite_ones_to_rate():
+    robot = FakeTissueRobot(a=300.0, b=5.0)
+    robot.nan_at_step = 50
+    out = _run(robot)
+    assert out.fault == "nan_force" and not np.isfinite(np.linalg.norm(out.forces[-1]))
+    finite = np.linalg.norm(out.forces[:-1], axis=1)
+    assert out.peak_force_N == pytest.approx(finite.max()) and np.isfinite(out.peak_force_N)

@@ -111,6 +111,45 @@ def test_pedal_trigger_is_a_dead_man_switch(tmp_path):
         os.close(writer)
 
 
+def _held_pedal(tmp_path):
+    fifo = tmp_path / "event8"
+    os.mkfifo(fifo)
+    writer = os.open(fifo, os.O_RDWR)
+    t = PedalTrigger(device=fifo, key_code=30)
+    t.arm()
+    os.write(writer, _key(30, 1))
+    assert _eventually(lambda: t.state() is TriggerState.CONFIRMED)
+    return t, writer
+
+
+def test_a_pedal_whose_events_were_dropped_no_longer_counts_as_held(tmp_path):
+    t, writer = _held_pedal(tmp_path)
+    try:
+        os.write(writer, _EVENT.pack(0, 0, 0x00, 3, 0))  # SYN_DROPPED: the release may be lost
+        assert _eventually(lambda: t.state() is TriggerState.STOPPED)
+        os.write(writer, _key(30, 1))  # a press after it does not restart the motion
+        time.sleep(0.1)
+        assert t.state() is TriggerState.STOPPED
+    finally:
+        t.close()
+        os.close(writer)
+
+
+def test_a_pedal_that_cannot_be_read_stops(tmp_path):
+    t, writer = _held_pedal(tmp_path)
+    try:
+
+        def broken(timeout):
+            raise OSError(5, "Input/output error")
+
+        t._reader.read = broken
+        assert _eventually(lambda: t.state() is TriggerState.STOPPED)
+        assert "Input/output error" in t.read_error
+    finally:
+        t.close()
+        os.close(writer)
+
+
 def test_pedal_found_by_name(tmp_path):
     devices = tmp_path / "devices"
     devices.write_text(

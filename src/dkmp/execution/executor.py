@@ -254,72 +254,90 @@ class Executor:
         max_step = s.max_speed * dt * (1.0 + 1e-6) + 1e-12
         previous: WrenchReading | None = None
         commanded = tool
-        guide.begin(tool, dt)
+        try:
+            guide.begin(tool, dt)
+        except Exception as exc:  # noqa: BLE001 (nothing has moved yet)
+            return record.finish("fault", f"the guide failed to start ({exc!r})", "guide_error")
         record.start()
-        while True:
-            try:
-                reading = robot.wrench()
-                position, _ = robot.tool_pose()
-                health = robot.health()
-                now = robot.time()
-            except Exception as exc:  # noqa: BLE001
-                return record.finish("fault", f"the robot stopped answering ({exc})", "robot_lost")
-            position = np.asarray(position, float)
-            record.sample(now, position, commanded, reading.force, guide.progress)
-            fault = self._reading_fault(reading, previous, now)
-            if fault is None and not health.connected:
-                fault = ("robot_lost", "the robot reports it is disconnected")
-            if fault is None and health.near_joint_limit:
-                fault = ("joint_limit", "a joint is approaching its limit")
-            if fault is None and health.faults:
-                fault = ("robot_fault", _health_text(health))
-            if fault is None:
-                deviation = float(np.linalg.norm(position - commanded))
-                if deviation > s.max_deviation:
-                    fault = (
-                        "deviation",
-                        f"the tool is {deviation * 1e3:.1f} mm from where it was commanded "
-                        f"(at most {s.max_deviation * 1e3:.1f} mm)",
+        try:
+            while True:
+                try:
+                    reading = robot.wrench()
+                    position, _ = robot.tool_pose()
+                    health = robot.health()
+                    now = robot.time()
+                except Exception as exc:  # noqa: BLE001
+                    return record.finish(
+                        "fault", f"the robot stopped answering ({exc})", "robot_lost"
                     )
-            if fault is None and not s.in_workspace(position):
-                fault = (
-                    "workspace",
-                    f"the tool at {np.round(position, 4).tolist()} left the workspace",
-                )
-            if fault is not None:
-                return record.finish("fault", fault[1], fault[0])
-            force = reading.magnitude
-            if force >= s.force_limit:
-                return record.finish(
-                    "force_limit", f"the force reached {force:.2f} N (limit {s.force_limit} N)"
-                )
-            if self.trigger.state() is TriggerState.STOPPED:
-                return record.finish("operator_stop", "the surgeon took the confirm back")
-            target = guide.next_target(position, reading.force)
-            if target is None:
-                return record.finish(guide.end_reason, guide.end_message(force))
-            target = np.asarray(target, float)
-            if not np.isfinite(target).all():
-                return record.finish("fault", "the next target is not finite", "speed_limit")
-            jump = float(np.linalg.norm(target - commanded))
-            if jump > max_step:
-                return record.finish(
-                    "fault",
-                    f"the next target is {jump * 1e3:.2f} mm away in one control period "
-                    f"({jump / dt:.3f} m/s, at most {s.max_speed} m/s)",
-                    "speed_limit",
-                )
-            if not s.in_workspace(target):
-                return record.finish(
-                    "fault", "the next target lies outside the workspace", "workspace"
-                )
-            commanded = target
+                position = np.asarray(position, float)
+                record.sample(now, position, commanded, reading.force, guide.progress)
+                fault = self._reading_fault(reading, previous, now)
+                if fault is None and not health.connected:
+                    fault = ("robot_lost", "the robot reports it is disconnected")
+                if fault is None and health.near_joint_limit:
+                    fault = ("joint_limit", "a joint is approaching its limit")
+                if fault is None and health.faults:
+                    fault = ("robot_fault", _health_text(health))
+                if fault is None:
+                    deviation = float(np.linalg.norm(position - commanded))
+                    if deviation > s.max_deviation:
+                        fault = (
+                            "deviation",
+                            f"the tool is {deviation * 1e3:.1f} mm from where it was commanded "
+                            f"(at most {s.max_deviation * 1e3:.1f} mm)",
+                        )
+                if fault is None and not s.in_workspace(position):
+                    fault = (
+                        "workspace",
+                        f"the tool at {np.round(position, 4).tolist()} left the workspace",
+                    )
+                if fault is not None:
+                    return record.finish("fault", fault[1], fault[0])
+                force = reading.magnitude
+                if force >= s.force_limit:
+                    return record.finish(
+                        "force_limit", f"the force reached {force:.2f} N (limit {s.force_limit} N)"
+                    )
+                if self.trigger.state() is TriggerState.STOPPED:
+                    return record.finish("operator_stop", "the surgeon took the confirm back")
+                try:
+                    target = guide.next_target(position, reading.force)
+                except Exception as exc:  # noqa: BLE001 (a failing input ends in a safe hold)
+                    return record.finish("fault", f"the guide failed ({exc!r})", "guide_error")
+                if target is None:
+                    return record.finish(guide.end_reason, guide.end_message(force))
+                target = np.asarray(target, float)
+                if not np.isfinite(target).all():
+                    return record.finish("fault", "the next target is not finite", "speed_limit")
+                jump = float(np.linalg.norm(target - commanded))
+                if jump > max_step:
+                    return record.finish(
+                        "fault",
+                        f"the next target is {jump * 1e3:.2f} mm away in one control period "
+                        f"({jump / dt:.3f} m/s, at most {s.max_speed} m/s)",
+                        "speed_limit",
+                    )
+                if not s.in_workspace(target):
+                    return record.finish(
+                        "fault", "the next target lies outside the workspace", "workspace"
+                    )
+                commanded = target
+                try:
+                    robot.command(commanded)
+                    robot.step()
+                except Exception as exc:  # noqa: BLE001
+                    return record.finish(
+                        "fault", f"the robot refused a command ({exc})", "robot_lost"
+                    )
+                previous = reading
+        except BaseException:
+            # Ctrl-C, or a bug in this loop: the arm holds before the error goes on.
             try:
-                robot.command(commanded)
-                robot.step()
-            except Exception as exc:  # noqa: BLE001
-                return record.finish("fault", f"the robot refused a command ({exc})", "robot_lost")
-            previous = reading
+                robot.hold()
+            except Exception:  # noqa: BLE001, S110 (hold must be attempted, never raise)
+                pass
+            raise
 
 
 class Guide(Protocol):

@@ -39,6 +39,7 @@ FAULT_KINDS: dict[str, str] = {
     "joint_limit": "a joint approached its limit",
     "robot_fault": "the robot reported a fault (singularity, torque limit, ...)",
     "robot_lost": "the robot stopped answering",
+    "guide_error": "the guide (a teleoperator's input, a demonstrator's plan) failed",
 }
 
 
@@ -100,7 +101,11 @@ class Outcome:
 
     @property
     def peak_force_N(self) -> float:
-        return float(np.linalg.norm(self.forces, axis=1).max()) if len(self.forces) else 0.0
+        """The largest finite force magnitude read (N); a non-finite reading is a
+        ``nan_force`` fault of its own and counts for nothing here."""
+        magnitudes = np.linalg.norm(self.forces, axis=1) if len(self.forces) else np.zeros(0)
+        finite = magnitudes[np.isfinite(magnitudes)]
+        return float(finite.max()) if len(finite) else 0.0
 
     @property
     def control_rate_hz(self) -> float:

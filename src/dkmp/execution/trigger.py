@@ -27,7 +27,13 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 
 from dkmp.errors import InputError
-from dkmp.execution.input_events import EV_KEY, EventReader, find_input_device
+from dkmp.execution.input_events import (
+    EV_KEY,
+    EV_SYN,
+    SYN_DROPPED,
+    EventReader,
+    find_input_device,
+)
 
 
 class TriggerState(enum.Enum):
@@ -267,24 +273,37 @@ class PedalTrigger(Trigger):
         self._reader = EventReader(path, what="pedal")
         self.device = path
         self._key = key_code
+        #: Why reading the device failed (``repr`` of the error), if it did.
+        self.read_error: str | None = None
         self._closing = threading.Event()
         self._thread = threading.Thread(target=self._read, daemon=True)
         self._thread.start()
 
     def _read(self) -> None:
-        while not self._closing.is_set():
-            events = self._reader.read(timeout=0.05)
-            if events is None:  # unplugged: a pedal that is gone cannot be held
-                self._set(TriggerState.STOPPED)
-                return
-            for kind, code, value in events:
-                if kind != EV_KEY or (self._key is not None and code != self._key):
-                    continue
-                if value == 1:  # key down
-                    self._set(TriggerState.CONFIRMED)
-                elif value == 0:  # key up
-                    self._set(TriggerState.STOPPED)
-                # value 2 is auto-repeat while held: nothing changes
+        try:
+            while not self._closing.is_set():
+                events = self._reader.read(timeout=0.05)
+                if events is None:  # unplugged: a pedal that is gone cannot be held
+                    return
+                for kind, code, value in events:
+                    if kind == EV_SYN and code == SYN_DROPPED:
+                        # The kernel's buffer overflowed: the release may be among the lost
+                        # events, so the pedal no longer counts as held.
+                        self._set(TriggerState.STOPPED)
+                        continue
+                    if kind != EV_KEY or (self._key is not None and code != self._key):
+                        continue
+                    if value == 1:  # key down
+                        self._set(TriggerState.CONFIRMED)
+                    elif value == 0:  # key up
+                        self._set(TriggerState.STOPPED)
+                    # value 2 is auto-repeat while held: nothing changes
+        except Exception as exc:  # noqa: BLE001 (kept for the record; the pedal stops below)
+            self.read_error = repr(exc)
+        finally:
+            # However the reading ends (unplugged, an error, closed), a pedal nobody reads
+            # cannot be held.
+            self._set(TriggerState.STOPPED)
 
     def close(self) -> None:
         self._closing.set()
