@@ -197,6 +197,60 @@ def test_undo_and_reset_withdraw_the_plan(make_app, recorded, gui_policy):
     assert app.landmarks.missing == list(LANDMARK_NAMES) and app.plan is None
 
 
+def test_a_confirmed_plan_cannot_be_changed_and_a_queued_trigger_is_withdrawn(
+    make_app, recorded, gui_policy
+):
+    from dkmp.execution.trigger import TriggerState
+    from dkmp.gui.trigger import GuiTrigger
+
+    app = make_app(recorded, lambda: gui_policy)
+    assert app.wait_ready(60)
+    app.controller = 0
+    client = _viewer(app)
+    for k in range(5):
+        _click_at(app, 0, client, recorded.demo.landmarks[k])
+    wait_for(lambda: app.plan, 30, "the plan")
+    # Confirmed and moving: a drag, a re-pick, undo and reset change nothing.
+    grasp = app.landmarks.get("grasp").copy()
+    app.phase = Phase.MOVING
+    app.move_landmark("grasp", grasp + 0.01)
+    event = SimpleNamespace(client_id=0, client=client, target=SimpleNamespace(value="Grasping"))
+    app._on_repick(event)
+    app._on_undo(event)
+    app._on_reset(event)
+    np.testing.assert_array_equal(app.landmarks.get("grasp"), grasp)
+    assert app.plan is not None and app.landmarks.complete
+    # A trigger made for the plan but not armed yet (its job still queued) is stopped when the
+    # plan is withdrawn: arming it later cannot make it confirmable.
+    app.phase = Phase.PLANNED
+    queued = GuiTrigger(0)
+    app.trigger = queued
+    app.move_landmark("grasp", grasp + 0.0005)
+    assert app.trigger is not queued and queued.state() is TriggerState.STOPPED
+    queued.arm()
+    assert not queued.armed
+    # A drag moves the landmark whose handle it is, not the one the sequence has active.
+    wait_for(lambda: app.plan, 30, "the plan after the move")
+    app._on_repick(
+        SimpleNamespace(client_id=0, client=client, target=SimpleNamespace(value="Left"))
+    )
+    app.landmarks.select("grasp")
+    grasp = app.landmarks.get("grasp").copy()
+    app._on_handle_released(0, recorded.demo.landmarks[1] + 0.0004, "left")
+    assert np.linalg.norm(app.landmarks.get("left") - recorded.demo.landmarks[1]) < 0.003
+    np.testing.assert_array_equal(app.landmarks.get("grasp"), grasp)
+
+
+def test_an_override_never_carries_over_to_the_next_scene(make_app, recorded, gui_policy):
+    app = make_app(recorded, lambda: gui_policy)
+    assert app.wait_ready(60)
+    app.override = True
+    app.h_override.value = app.h_override.visible = app.h_warning.visible = True
+    app._show_view(app.source.observe(), new_step=True)
+    assert app.override is False and app.h_override.value is False
+    assert not app.h_override.visible and not app.h_warning.visible
+
+
 def test_a_non_loopback_host_needs_the_explicit_flag():
     assert check_host("127.0.0.1", False) == "127.0.0.1"
     assert check_host("0.0.0.0", True) == "0.0.0.0"

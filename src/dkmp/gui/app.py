@@ -675,6 +675,11 @@ class SurgeonApp:
                 self.h_force.visible = False
                 self.h_outcome.content = ""
                 self.h_prediction.content = "Set the five landmarks first."
+                # An override belongs to one plan: never to the next step's.
+                self.override = False
+                self.h_override.visible = False
+                self.h_override.value = False
+                self.h_warning.visible = False
                 self.phase = Phase.PICKING
                 self._corrections_logged = 0
                 if proposal is not None:
@@ -774,8 +779,10 @@ class SurgeonApp:
 
     def _withdraw(self, why: str) -> None:
         """Take a shown plan back: clear its drawing, disarm the robot (nothing moved)."""
-        if self.trigger is not None and self.trigger.armed:
+        if self.trigger is not None:
+            # Armed or not yet (its job still queued): a stopped GuiTrigger never confirms.
             self.trigger.stop(why)
+            self.trigger = None
         self.plan = self.attribution = self.refusal = None
         self.validation_error = None
         self.override = False
@@ -802,19 +809,20 @@ class SurgeonApp:
             self._draw_landmarks()
             point = self.landmarks.get(name)
             if point is not None:
-                self.drawer.handle_for(name, point, self._on_handle_released)
+                self.drawer.handle_for(
+                    name, point, lambda client, where: self._on_handle_released(client, where, name)
+                )
             self.message = f"Click the **{LANDMARK_TITLES[name].lower()}** again" + (
                 ", or drag its handle." if point is not None else "."
             )
         self._refresh()
 
     @_guarded
-    def _on_handle_released(self, client_id: int, position: np.ndarray) -> None:
+    def _on_handle_released(self, client_id: int, position: np.ndarray, name: str) -> None:
+        """The handle of landmark ``name`` was dragged to ``position`` (that landmark moves,
+        whichever one the sequence has active)."""
         if client_id != self.controller:
             self._say(f"Tab {client_id} is watching: its drag is ignored.")
-            return
-        name = self.landmarks.active
-        if name is None:
             return
         self.move_landmark(name, position)
 
@@ -855,6 +863,10 @@ class SurgeonApp:
         with self._lock:
             if self.cloud is None:
                 raise InputError("move: the point cloud is not loaded yet")
+            if self.phase not in (Phase.PICKING, Phase.PLANNED):
+                # Confirmed, moving or done: the plan the robot runs must not change under it.
+                self._say(f"Not now: {self.phase.value}.")
+                return
             _, snapped, _ = nearest_point(self.cloud, point)
             self.landmarks.move(name, snapped)
             self._landmarks_changed(f"Moved the {LANDMARK_TITLES[name].lower()}.")
@@ -951,8 +963,9 @@ class SurgeonApp:
         with self._lock:
             self.override = bool(self.h_override.value)
             plan, generation = self.plan, self._generation
-            if not self.override and self.trigger is not None and self.trigger.armed:
+            if not self.override and self.trigger is not None:
                 self.trigger.stop("override withdrawn")
+                self.trigger = None
         self.log.event("override", f"override {'set' if self.override else 'cleared'}")
         self._refresh()
         if self.override and plan is not None and self.phase is Phase.PLANNED:
@@ -979,6 +992,8 @@ class SurgeonApp:
             if not outcome.moved:
                 if self.trigger is trigger:
                     self.trigger = None
+                if current and self.phase is Phase.MOVING:  # confirmed, but nothing moved
+                    self.phase = Phase.PLANNED
                 if outcome.stop_reason == "refused":
                     if current:
                         self.refusal = outcome.message
@@ -1115,6 +1130,10 @@ class SurgeonApp:
                 self._say("Nothing to confirm: the robot is not armed.")
                 return
             trigger.confirm(event.client_id)
+            # From the confirm on, the landmarks and the plan are fixed (no re-pick, drag,
+            # undo or reset can withdraw what the robot is about to run).
+            self.phase = Phase.MOVING
+            self.drawer.remove("gizmo")
             self.message = "Confirmed: the robot retracts."
         self.log.event("confirm", f"tab {event.client_id} confirmed")
         self._refresh()
