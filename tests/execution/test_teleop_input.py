@@ -63,3 +63,13 @@ def test_guide_steps_velocity_within_the_limits_and_ends():
     assert v[2] > 0 and v[0] > 0 and abs(v[1]) < 1e-12
     session.commands = [Command("end")]
     assert guide.next_target(np.zeros(3), np.zeros(3)) is None and guide.ending == "end"
+
+
+def test_arrow_and_function_keys_are_skipped_and_only_a_lone_escape_quits():
+    from dkmp.execution.teleop import key_actions
+
+    assert key_actions("w\x1b[A") == ["cranial"]  # an arrow key does not quit
+    assert key_actions("\x1b[1;5Cd\x1bOP") == ["right"]  # ctrl-arrow, F1
+    assert key_actions("\x1b") == ["quit"]
+    assert key_actions("a\x1bx") == ["left", "quit", "discard"]
+    assert key_actions("") == []

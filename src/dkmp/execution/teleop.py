@@ -185,6 +185,28 @@ class ScriptInput:
         return not self.commands and self._until is None
 
 
+def key_actions(typed: str) -> list[str]:
+    """The actions of the keys in ``typed`` (what one read of the terminal returned).
+
+    A terminal sends an arrow or function key as an escape sequence (``ESC [ A``, ``ESC O P``,
+    ...): such a sequence is skipped as a whole, so that only a lone Esc quits.
+    """
+    actions, i = [], 0
+    while i < len(typed):
+        key = typed[i]
+        if key == "\x1b" and i + 1 < len(typed) and typed[i + 1] in "[O":
+            i += 2
+            # Parameters and intermediates, up to and including the final byte (@..~).
+            while i < len(typed) and not ("@" <= typed[i] <= "~" and typed[i] != "["):
+                i += 1
+            i += 1
+            continue
+        if key in KEYS:
+            actions.append(KEYS[key])
+        i += 1
+    return actions
+
+
 class KeyboardInput:
     """Key presses from a terminal (cbreak mode, restored on :meth:`close`), mapped by
     :data:`KEYS`.
@@ -211,12 +233,13 @@ class KeyboardInput:
         tty.setcbreak(self.fd)
 
     def poll(self, now: float) -> list[Command]:
-        out = []
+        data = ""
         while select.select([self.fd], [], [], 0)[0]:
-            key = os.read(self.fd, 1).decode(errors="replace")
-            if key in KEYS:
-                out.append(Command(KEYS[key]))
-        return out
+            chunk = os.read(self.fd, 64)
+            if not chunk:
+                break
+            data += chunk.decode(errors="replace")
+        return [Command(action) for action in key_actions(data)]
 
     def close(self) -> None:
         import termios

@@ -157,7 +157,10 @@ def summarize(scenario: str, surgeries: Sequence[Mapping[str, Any]]) -> dict[str
         "failed_parts": {p: sum(p in r["rating"]["failed"] for r in rs) for p in PARTS},
         "click_rounds_mean": float(np.mean([r["click_rounds"] for r in rs])) if n else None,
         **landmark_summary(rs),
-        "refused_out_of_distribution": sum(r["stop_reason"] == "refused" for r in rs),
+        "refused_out_of_distribution": sum(
+            r["stop_reason"] == "refused" and not r["in_distribution"] for r in rs
+        ),
+        "refused": sum(r["stop_reason"] == "refused" for r in rs),
         "separated": sum(bool(s["separated"]) for s in surgeries),
         "errors": [s["error"] for s in surgeries if s["error"]],
         "retractions_per_surgery": [len(s["retractions"]) for s in surgeries],

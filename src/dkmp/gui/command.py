@@ -27,7 +27,7 @@ DEFAULT_LOG_DIR = Path("runs/gui")
 
 def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """Add the ``gui`` subcommand to ``subparsers`` and return its parser."""
-    from dkmp.cli import bounded_int, path_type, seed_type
+    from dkmp.cli import bounded_int, path_type, seed_type, unit_interval
 
     p = subparsers.add_parser(
         "gui",
@@ -106,7 +106,7 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--confidence-threshold",
-        type=_unit_interval,
+        type=unit_interval,
         default=None,
         help="with --propose: landmarks proposed below this confidence are left to the surgeon "
         "(0..1, default 0.5)",
@@ -114,16 +114,6 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true", help="replace an existing --log")
     p.set_defaults(func=run_gui)
     return p
-
-
-def _unit_interval(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number from 0 to 1, got {text!r}") from None
-    if not 0.0 <= value <= 1.0:
-        raise argparse.ArgumentTypeError(f"expected a number from 0 to 1, got {text}")
-    return value
 
 
 def _model_loader(args: argparse.Namespace, source, say):
