@@ -786,18 +786,16 @@ def _comparisons(summary: dict[str, Any]) -> list[str]:
             pd, sd, *_ = PAPER_TABLE[(evaluated_on, trained_on, "DKMP")]
             pm, sm, *_ = PAPER_TABLE[(evaluated_on, trained_on, "DeepMP")]
             n_paper = PAPER_TEST_SIZES[evaluated_on]
-            ours = _verdict(
-                d["endpoint_mm"],
-                d["endpoint_std_mm"],
-                m["endpoint_mm"],
-                m["endpoint_std_mm"],
-                d["n_test"],
-            )
+            # On the repetitions DeepMP ran in: the same splits for both.
+            same = [r for k, r in zip(d["seeds"], d["per_seed"]) if k in set(m["seeds"])]
+            d_mm = float(np.mean([r["endpoint_mm"] for r in same]))
+            d_std = float(np.mean([r["endpoint_std_mm"] for r in same]))
+            ours = _verdict(d_mm, d_std, m["endpoint_mm"], m["endpoint_std_mm"], d["n_test"])
             paper = _verdict(pd, sd, pm, sm, n_paper)
             out.append(
-                f"{label}, DKMP against DeepMP: {ours} here ({d['endpoint_mm']:.1f} vs "
-                f"{m['endpoint_mm']:.1f} mm), {paper} in the paper ({pd} vs {pm} mm) — "
-                f"{_agreement(ours, paper)}."
+                f"{label}, DKMP against DeepMP (on the {len(same)} repetitions DeepMP ran in): "
+                f"{ours} here ({d_mm:.1f} vs {m['endpoint_mm']:.1f} mm), {paper} in the paper "
+                f"({pd} vs {pm} mm) — {_agreement(ours, paper)}."
             )
         o = _find(summary, evaluated_on, trained_on, ORACLE)
         x = _find(summary, evaluated_on, trained_on, EXACT_ROW)
