@@ -342,7 +342,13 @@ def test_prefilled_landmarks_leave_the_uncertain_one_to_click_and_corrections_ar
     assert marks.corrections == 1 and marks.corrected == ["grasp"]
     assert "Corrections: **1** (grasping point)" in app.h_proposal.content
     assert "corrected (proposed with confidence 0.90)" in app.h_steps.content
-    entry = wait_for(lambda: read_log(app.log.path)["retractions"], 10, "the logged plan")[-1]
+
+    def corrected_entry():
+        # The plan is shown before it is logged: wait for the log to hold the corrected one.
+        entries = read_log(app.log.path)["retractions"]
+        return entries[-1] if entries and entries[-1]["corrections"] == 1 else None
+
+    entry = wait_for(corrected_entry, 10, "the logged plan with its correction")
     assert entry["corrections"] == 1 and entry["proposal"]["corrected"] == ["grasp"]
     assert entry["proposal"]["left_open"] == ["right"] and entry["clicks"] == 2
     events = read_log(app.log.path)["events"]
