@@ -583,8 +583,9 @@ class SurgeonApp:
             summary = getattr(policy, "training_summary", {}) or {}
             self.log.set_model({"label": self.model_label, "training_summary": summary})
         finally:
+            # The page first, then the event: whoever waits on the model sees it shown.
+            self._refresh()
             self.model_ready.set()
-        self._refresh()
         self._replan()
 
     # -- worker --------------------------------------------------------------------------------
