@@ -217,3 +217,24 @@ def test_short_surgery_with_proposed_landmarks_counts_the_clicks(small_model, tm
         )
         == 1
     )
+
+
+def test_a_broken_penetration_measurement_is_an_error_not_a_pass(small_model, monkeypatch):
+    from dkmp.execution.trial import SurgeonConfig, TrialConfig, run_surgery
+    from dkmp.sim.scene import Scene
+
+    real = Scene.penetration
+    calls = {"n": 0}
+
+    def flaky(self):
+        calls["n"] += 1
+        if calls["n"] > 5:  # the measurement breaks during the first retraction
+            raise ValueError("contact buffer overflow")
+        return real(self)
+
+    monkeypatch.setattr(Scene, "penetration", flaky)
+    config = TrialConfig(surgeon=SurgeonConfig(max_retractions=1), allow_ood=True)
+    result = run_surgery(DKMPPolicy.load(small_model), "phantom", 0, config)
+    assert result["retractions"] == []
+    assert "penetration measurement failed" in result["error"]
+    assert "contact buffer overflow" in result["error"]

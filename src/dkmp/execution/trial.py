@@ -470,11 +470,22 @@ def _one_retraction(
     arc, line_tension_before = tension_along_line(scene)
     tension_before = float(np.interp(s, arc, line_tension_before))
     penetration = [scene.penetration()]
+    watch_failures: list[str] = []
 
     def watch() -> None:
-        penetration.append(scene.penetration())
+        try:
+            penetration.append(scene.penetration())
+        except Exception as exc:  # noqa: BLE001 (kept, and raised below: never rated without)
+            watch_failures.append(f"{type(exc).__name__}: {exc}")
 
     outcome = surgery.execute(assistance, AutoTrigger(), allow_ood=config.allow_ood, watch=watch)
+    if watch_failures:
+        # The penetration part of the rating would pass on the samples that were taken: a
+        # surgery whose measurement broke is reported as an error, not rated.
+        raise RuntimeError(
+            f"the penetration measurement failed in {len(watch_failures)} control periods "
+            f"of the retraction ({watch_failures[0]})"
+        )
     arc_after, line_tension = tension_along_line(scene)
     tension = float(np.interp(s, arc_after, line_tension))
     positions = surgery.to_scene(outcome.positions) if len(outcome.positions) else np.zeros((0, 3))
