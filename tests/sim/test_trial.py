@@ -52,12 +52,12 @@ def test_tension_reaches_the_side_the_retraction_pulls_towards():
         scene.close()
 
 
-def test_short_surgery_report_has_every_part(small_model, tmp_path):
-    out = tmp_path / "trial"
-    args = [
+def _short_trial_args(model, out, *extra: str) -> list[str]:
+    """``dkmp trial`` for one short phantom surgery (two retractions) into ``out``."""
+    return [
         "trial",
         "--model",
-        str(small_model),
+        str(model),
         "--scenario",
         "phantom",
         "--surgeries",
@@ -67,10 +67,16 @@ def test_short_surgery_report_has_every_part(small_model, tmp_path):
         "--workers",
         "1",
         "--allow-ood",  # twelve demonstrations make a narrow envelope
+        *extra,
         "--quiet",
         "--out",
         str(out),
     ]
+
+
+def test_short_surgery_report_has_every_part(small_model, tmp_path):
+    out = tmp_path / "trial"
+    args = _short_trial_args(small_model, out)
     assert main(args) == 0
     report = (out / "report.md").read_text()
     for heading in (
@@ -110,22 +116,6 @@ def test_short_surgery_report_has_every_part(small_model, tmp_path):
     assert main(args) == 1
 
 
-def _trial(argv: list[str]) -> int:
-    """``dkmp trial ARGS`` through the command's own parser (as ``dkmp.cli`` registers it)."""
-    import argparse
-
-    from dkmp.errors import DkmpError
-    from dkmp.execution.trial_command import register
-
-    parser = argparse.ArgumentParser(prog="dkmp")
-    register(parser.add_subparsers())
-    args = parser.parse_args(argv)
-    try:
-        return args.func(args)
-    except DkmpError:
-        return 1
-
-
 def _fake_proposal(confidences: dict[str, float], positions: np.ndarray):
     from dkmp.landmarks import LANDMARK_NAMES
     from dkmp.proposal import LandmarkProposal, Proposal
@@ -155,26 +145,8 @@ def test_the_confident_proposals_replace_the_clicks_and_an_invalid_set_is_clicke
 
 def test_short_surgery_with_proposed_landmarks_counts_the_clicks(small_model, tmp_path):
     out = tmp_path / "trial"
-    args = [
-        "trial",
-        "--model",
-        str(small_model),
-        "--scenario",
-        "phantom",
-        "--surgeries",
-        "1",
-        "--max-retractions",
-        "2",
-        "--workers",
-        "1",
-        "--allow-ood",
-        "--landmarks",
-        "proposed",
-        "--quiet",
-        "--out",
-        str(out),
-    ]
-    assert _trial(args) == 0
+    args = _short_trial_args(small_model, out, "--landmarks", "proposed")
+    assert main(args) == 0
     trial = json.loads((out / "trial.json").read_text())
     assert trial["config"]["landmarks"] == "proposed"
     assert trial["config"]["confidence_threshold"] == 0.5
@@ -204,7 +176,7 @@ def test_short_surgery_with_proposed_landmarks_counts_the_clicks(small_model, tm
     assert "## Proposed landmarks" in report and "clicks per retraction" in report
     # The threshold belongs to the proposed landmarks only.
     assert (
-        _trial(
+        main(
             [
                 *args[:-2],
                 "--landmarks",

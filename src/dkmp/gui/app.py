@@ -794,6 +794,15 @@ class SurgeonApp:
         self.drawer.remove("feature")
         self.h_prediction.content = "Set the five landmarks first."
 
+    def _landmarks_editable(self) -> bool:
+        """Whether a pick, drag, undo or reset may change the landmarks now (call under the
+        lock); says why not.  Only while picking or with a plan shown: once confirmed, moving
+        or done, the plan the robot runs must not change under it."""
+        if self.phase in (Phase.PICKING, Phase.PLANNED):
+            return True
+        self._say(f"Not now: {self.phase.value}.")
+        return False
+
     @_guarded
     def _on_repick(self, event: Any) -> None:
         if not self._controls(event):
@@ -803,8 +812,7 @@ class SurgeonApp:
         if name is None:
             raise InputError(f"pick again: unknown landmark {event.target.value!r}")
         with self._lock:
-            if self.phase not in (Phase.PICKING, Phase.PLANNED):
-                self._say(f"Not now: {self.phase.value}.")
+            if not self._landmarks_editable():
                 return
             self.landmarks.select(name)
             self._draw_landmarks()
@@ -832,8 +840,7 @@ class SurgeonApp:
         if not self._controls(event):
             return
         with self._lock:
-            if self.phase not in (Phase.PICKING, Phase.PLANNED):
-                self._say(f"Not now: {self.phase.value}.")
+            if not self._landmarks_editable():
                 return
             name = self.landmarks.undo()
             if name is None:
@@ -846,8 +853,7 @@ class SurgeonApp:
         if not self._controls(event):
             return
         with self._lock:
-            if self.phase not in (Phase.PICKING, Phase.PLANNED):
-                self._say(f"Not now: {self.phase.value}.")
+            if not self._landmarks_editable():
                 return
             if self.proposal is not None and self.landmarks.proposal:
                 self.landmarks.prefill(self.proposal)  # back to the proposal
@@ -864,9 +870,7 @@ class SurgeonApp:
         with self._lock:
             if self.cloud is None:
                 raise InputError("move: the point cloud is not loaded yet")
-            if self.phase not in (Phase.PICKING, Phase.PLANNED):
-                # Confirmed, moving or done: the plan the robot runs must not change under it.
-                self._say(f"Not now: {self.phase.value}.")
+            if not self._landmarks_editable():
                 return
             _, snapped, _ = nearest_point(self.cloud, point)
             self.landmarks.move(name, snapped)

@@ -33,6 +33,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -105,6 +106,23 @@ def _robot_path_error(app: Any, reference: Any) -> float:
     return float(np.abs(robot_path - expected).max())
 
 
+def _begin(page: SurgeonPage) -> tuple[dict[str, Any], Callable[[str], None], Callable]:
+    """A tour's start: its report, a ``stage(name)`` that records the seconds since now, the
+    page's Confirm button, and the page loaded (camera known, notices closed)."""
+    report: dict[str, Any] = {"seconds": {}}
+    t0 = time.perf_counter()
+
+    def stage(name: str) -> None:
+        report["seconds"][name] = round(time.perf_counter() - t0, 2)
+
+    def confirm_button():
+        return page.page.get_by_role("button", name="Confirm", exact=True).first
+
+    page.camera()
+    page.dismiss_notices(wait=3.0)
+    return report, stage, confirm_button
+
+
 def tour(app: Any, page: SurgeonPage, shots: Path | None = None) -> dict[str, Any]:
     """Drive ``page`` through one retraction and the next step (module docstring).
 
@@ -131,17 +149,7 @@ def tour(app: Any, page: SurgeonPage, shots: Path | None = None) -> dict[str, An
 
     from dkmp.gui.app import Phase
 
-    report: dict[str, Any] = {"seconds": {}}
-    t0 = time.perf_counter()
-
-    def stage(name: str) -> None:
-        report["seconds"][name] = round(time.perf_counter() - t0, 2)
-
-    def confirm_button():
-        return page.page.get_by_role("button", name="Confirm", exact=True).first
-
-    page.camera()
-    page.dismiss_notices(wait=3.0)
+    report, stage, confirm_button = _begin(page)
     stage("loaded")
     # 1. Empty space.
     page.click_pixel(*_empty_pixel(page))
@@ -277,17 +285,7 @@ def prefill_tour(
 
     from dkmp.gui.app import Phase
 
-    report: dict[str, Any] = {"seconds": {}}
-    t0 = time.perf_counter()
-
-    def stage(name: str) -> None:
-        report["seconds"][name] = round(time.perf_counter() - t0, 2)
-
-    def confirm_button():
-        return page.page.get_by_role("button", name="Confirm", exact=True).first
-
-    page.camera()
-    page.dismiss_notices(wait=3.0)
+    report, stage, confirm_button = _begin(page)
     marks = app.landmarks
     wait_for(lambda: marks.proposal or app.proposal_error, STEP_TIMEOUT, "the proposal")
     if app.proposal_error:
