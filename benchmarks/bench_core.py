@@ -147,19 +147,24 @@ def _fit_rows(MPProMP, rng) -> list[Row]:
         z = np.linspace(0, 1, 100)
         diff = np.abs(fitted.distribution.mean_trajectory(z) - ref.mean_trajectory(z)).max()
         note += f"; means agree to {1e3 * diff:.2f} mm"
+        unequal = n_dims == 3 and "60-230" in what
+        if unequal:
+            # The issue sets this case's goal for a fit resampled onto common phases (next
+            # row), allowed if its mean stays within 0.1 mm of this exact-time fit.
+            note += f"; exact times: the {goal}x goal applies to the resampled fit below"
         rows.append(
             Row(
                 what,
                 t_dkmp,
                 peer,
                 "movement_primitives EM",
-                f">= {goal}x peer",
-                ratio >= goal,
+                "" if unequal else f">= {goal}x peer",
+                None if unequal else ratio >= goal,
                 note,
                 ratio,
             )
         )
-        if n_dims == 3 and "60-230" in what:
+        if unequal:
             resampled = ProMP().fit(trajs, times, n_phases=100)
             z = np.linspace(0, 1, 200)
             diff = np.abs(

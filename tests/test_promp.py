@@ -318,3 +318,95 @@ def test_resampled_fit_is_close_to_exact_times():
     assert np.abs(diff).max() < 1e-4
     with pytest.raises(InputError, match="n_phases"):
         ProMP().fit(trajs, times, n_phases=1)
+
+
+def _one_sampling_demos(rng, n_demos, t_len=60, n_dims=3):
+    promp = ProMP(n_dims=n_dims)
+    z = np.linspace(0, 1, t_len)
+    base = rng.normal(0, 0.03, promp.n_weights)
+    trajs = [
+        promp.trajectory(base + rng.normal(0, 0.01, promp.n_weights), z)
+        + rng.normal(0, 1e-3, (t_len, n_dims))
+        for _ in range(n_demos)
+    ]
+    return trajs, [np.linspace(0.0, d, t_len) for d in rng.uniform(1.0, 4.0, n_demos)]
+
+
+@pytest.mark.parametrize(("n_demos", "n_dims", "max_iter"), [(6, 2, 100), (40, 3, 100), (5, 3, 3)])
+@pytest.mark.filterwarnings("ignore::dkmp.errors.ConvergenceWarning")
+def test_whitened_em_equals_grouped_em(monkeypatch, n_demos, n_dims, max_iter):
+    """One sampling takes the whitened EM path; its iterates are those of the general, grouped
+    path (forced here by refusing the whitening) to rounding."""
+    import dkmp.promp as promp_module
+
+    rng = np.random.default_rng(20 + n_demos)
+    trajs, times = _one_sampling_demos(rng, n_demos, n_dims=n_dims)
+    fast = ProMP(n_dims=n_dims, max_iter=max_iter).fit(trajs, times)
+    assert fast.n_groups_ == 1
+    calls = []
+    real = promp_module._em_grouped
+    monkeypatch.setattr(promp_module, "_whitening", lambda gram: None)
+    monkeypatch.setattr(promp_module, "_em_grouped", lambda *a: calls.append(1) or real(*a))
+    general = ProMP(n_dims=n_dims, max_iter=max_iter).fit(trajs, times)
+    assert calls == [1]
+    assert fast.n_iter_ == general.n_iter_ and fast.converged_ == general.converged_
+    np.testing.assert_allclose(fast.objective_, general.objective_, rtol=1e-10)
+    np.testing.assert_allclose(fast.mean_, general.mean_, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(
+        fast.cov_, general.cov_, rtol=0, atol=1e-9 * np.abs(general.cov_).max()
+    )
+    assert fast.noise_var_ == pytest.approx(general.noise_var_, rel=1e-9)
+
+
+@fixed_iterations
+def test_whitened_em_objective_equals_brute_force_log_posterior():
+    """The whitened path's objective is the dense log-density plus the log priors (as in
+    :func:`test_em_objective_equals_brute_force_log_posterior`, for one sampling)."""
+    from scipy.stats import invgamma, invwishart, multivariate_normal
+
+    rng = np.random.default_rng(7)
+    trajs, times = _one_sampling_demos(rng, 5, t_len=30)
+    recorded, brute = [], []
+    for m in (1, 4):
+        params = ProMP(max_iter=m, tol=0.0).fit(trajs, times)
+        recorded.append(ProMP(max_iter=m + 1, tol=0.0).fit(trajs, times).objective_[m])
+        k = params.n_weights
+        psi = np.kron(np.eye(3), params.basis(np.linspace(0, 1, 30)))
+        cov = psi @ params.cov_ @ psi.T + params.noise_var_ * np.eye(psi.shape[0])
+        loglik = sum(
+            multivariate_normal(psi @ params.mean_, cov).logpdf(y.T.reshape(-1)) for y in trajs
+        )
+        dof = params.prior_dof
+        prior_cov = invwishart(df=dof, scale=params.prior_weight_var_ * (dof + k + 1) * np.eye(k))
+        a0 = 0.5 * params.prior_noise_count
+        prior_noise = invgamma(a0, scale=a0 * params.prior_noise_var_)
+        brute.append(loglik + prior_cov.logpdf(params.cov_) + prior_noise.logpdf(params.noise_var_))
+    assert recorded[1] - recorded[0] == pytest.approx(brute[1] - brute[0], rel=1e-7, abs=1e-6)
+    assert recorded[1] > recorded[0]
+
+
+def test_whitening_refuses_singular_or_ill_conditioned_gram():
+    """Fewer samples than basis functions give a singular Gram matrix: the fit takes the
+    grouped path, which needs no inverse of it, and still fits."""
+    from dkmp.promp import _whitening
+
+    basis = NormalizedGaussianBasis(10)
+    assert _whitening(basis(np.linspace(0, 1, 100)).T @ basis(np.linspace(0, 1, 100))) is not None
+    short = basis(np.linspace(0, 1, 6))
+    assert _whitening(short.T @ short) is None
+    assert _whitening(np.diag([1.0, 1e-9])) is None
+    rng = np.random.default_rng(8)
+    trajs = [rng.normal(0, 0.01, (6, 3)) + np.linspace(0, 0.05, 6)[:, None] for _ in range(8)]
+    fitted = ProMP().fit(trajs)
+    assert fitted.n_groups_ == 1 and np.isfinite(fitted.cov_).all()
+
+
+def test_values_too_large_or_not_finite_are_named():
+    rng = np.random.default_rng(9)
+    trajs = [rng.normal(0, 0.01, (20, 3)) for _ in range(4)]
+    trajs[2] = trajs[2].copy()
+    trajs[2][5, 1] = np.nan
+    with pytest.raises(InputError, match=r"trajectories\[2\]"):
+        ProMP().fit(trajs)
+    with pytest.raises(InputError, match="too large"):
+        ProMP().fit([1e200 * np.ones((20, 3))] * 3)

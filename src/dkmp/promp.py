@@ -16,6 +16,7 @@ This module knows nothing of files, torch or the simulator.
 from __future__ import annotations
 
 import functools
+import math
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -249,11 +250,12 @@ def _is_real(value: object) -> bool:
 @dataclass(frozen=True, eq=False)
 class _Block:
     """Demonstrations of one length: rows ``index`` of the input, values (n, T, D), phases
-    (n, T)."""
+    (n, T), and ``sum_sq``, the sum of all the values squared."""
 
     index: np.ndarray
     values: np.ndarray
     phases: np.ndarray
+    sum_sq: float
 
 
 @dataclass(frozen=True, eq=False)
@@ -371,8 +373,15 @@ def _demonstration_blocks(
             values = stacked
         else:
             values = np.concatenate([arrays[i] for i in rows]).reshape(len(rows), t_len, n_dims)
-        finite = np.isfinite(values).all(axis=(1, 2))
-        if not finite.all():
+        # The sum of squares is needed anyway, and is finite only if every value is: look
+        # for the bad row only when it is not.
+        sum_sq = float(np.vdot(values, values))
+        if not np.isfinite(sum_sq):
+            finite = np.isfinite(values).all(axis=(1, 2))
+            if finite.all():
+                raise InputError(
+                    "trajectories: values too large (their squares overflow); rescale them"
+                )
             i = index[_first_bad_row(finite)]
             raise InputError(
                 f"trajectories[{i}]: expected finite values of shape (T, {n_dims}) with T >= 2, "
@@ -382,7 +391,7 @@ def _demonstration_blocks(
             phases = np.broadcast_to(np.linspace(0.0, 1.0, t_len), (index.size, t_len))
         else:
             phases = _phases_of(_stacked_times(times, rows, t_len), index)
-        blocks.append(_Block(index, values, phases))
+        blocks.append(_Block(index, values, phases, sum_sq))
     if n_phases is not None:
         if not isinstance(n_phases, int | np.integer) or isinstance(n_phases, bool) or n_phases < 2:
             raise InputError(f"n_phases: expected an integer >= 2 or None, got {n_phases!r}")
@@ -425,8 +434,8 @@ def _resampled(blocks: list[_Block], n_phases: int) -> _Block:
         y = b.values.reshape(n_b * t_len, -1)
         index.append(b.index)
         values.append((y[pos] * (1.0 - w) + y[pos + 1] * w).reshape(n_b, n_phases, -1))
-    idx = np.concatenate(index)
-    return _Block(idx, np.concatenate(values), np.broadcast_to(grid, (idx.size, n_phases)))
+    idx, y = np.concatenate(index), np.concatenate(values)
+    return _Block(idx, y, np.broadcast_to(grid, (idx.size, n_phases)), float(np.vdot(y, y)))
 
 
 def _group_phases(phases: np.ndarray, tol: float) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -488,6 +497,316 @@ def _lapack() -> Any:
     from scipy.linalg import lapack
 
     return lapack
+
+
+# ---------------------------------------------------------------------------------------------
+# MAP-EM (Gomez-Gonzalez et al., 2016) on per-group sums, in the centred and scaled units
+
+
+@dataclass(frozen=True)
+class _MAPPriors:
+    """The priors of the MAP-EM and the closed forms they enter, in one place for both EM
+    paths: an inverse-Wishart prior ``IW(Σ_w; ψ₀, ν₀)`` with ``ψ₀ = psi_scale · I`` and an
+    inverse-gamma prior ``IG(σ²; a₀, b₀)``, flat on ``μ_w``."""
+
+    n_weights: int
+    dof: float  # ν₀
+    weight_scale: float  # the prior's mode with no data, relative to s²
+    noise_count: float
+    noise_scale: float
+
+    # Derived constants (read every EM iteration, so computed once).
+    @functools.cached_property
+    def dof_term(self) -> float:
+        """``ν₀ + K + 1``."""
+        return self.dof + self.n_weights + 1
+
+    @functools.cached_property
+    def psi_scale(self) -> float:
+        """``ψ₀ = psi_scale · I``: the mode ``ψ₀ / (ν₀ + K + 1)`` is ``weight_scale · I``."""
+        return self.weight_scale * self.dof_term
+
+    @functools.cached_property
+    def a0(self) -> float:
+        return 0.5 * self.noise_count
+
+    @functools.cached_property
+    def b0(self) -> float:
+        return self.a0 * self.noise_scale
+
+    def log_prior(self, logdet_cov: float, trace_psi_cov_inv: float, noise: float) -> float:
+        """``log IW(Σ_w) + log IG(σ²)`` without normalising constants, from ``log|Σ_w|``,
+        ``tr(ψ₀ Σ_w⁻¹)`` and ``σ²``."""
+        return (
+            -0.5 * self.dof_term * logdet_cov
+            - 0.5 * trace_psi_cov_inv
+            - (self.a0 + 1) * math.log(noise)
+            - self.b0 / noise
+        )
+
+    def covariance(
+        self, psi: np.ndarray, expected_scatter: np.ndarray, n_demos: float
+    ) -> np.ndarray:
+        """M-step for ``Σ_w``: ``(ψ₀ + Σ_i E[(w_i − μ)(w_i − μ)ᵀ]) / (ν₀ + N + K + 1)``."""
+        return (psi + expected_scatter) * (1.0 / (self.dof_term + n_demos))
+
+    def noise(self, expected_sse: float, n_obs: float) -> float:
+        """M-step for ``σ²``: ``(2 b₀ + Σ_i E|y_i − Ψ_i w_i|²) / (2 a₀ + n_obs + 2)``."""
+        return (2 * self.b0 + expected_sse) / (2 * self.a0 + n_obs + 2)
+
+
+@dataclass(frozen=True, eq=False)
+class _EMStart:
+    """EM's starting parameters (scaled units)."""
+
+    mean: np.ndarray
+    cov: np.ndarray
+    noise: float
+
+
+#: What an EM path returns: mean (K,), cov (K, K), noise, the objective at every iterate,
+#: and whether it stopped by ``tol``.
+_EMResult = tuple[np.ndarray, np.ndarray, float, list[float], bool]
+
+
+def _initial_parameters(
+    priors: _MAPPriors,
+    big_g: np.ndarray,
+    p_sum: np.ndarray,
+    s_sum: np.ndarray,
+    yy: np.ndarray,
+    n_g: np.ndarray,
+    n_obs: float,
+) -> _EMStart:
+    """EM's start: the distribution of the per-demonstration MAP weights under the isotropic
+    prior, ``w_i = (G_g + r I)⁻¹ p_i`` with ``r = prior_noise_scale / prior_weight_scale``,
+    computed from the per-group sums (``p`` = Σ p_i, ``S`` = Σ p_i p_iᵀ) alone."""
+    k = priors.n_weights
+    eye = np.eye(k)
+    ridge_inv, _ = _spd_inverse(
+        big_g + (priors.noise_scale / priors.weight_scale) * eye, "a Gram matrix"
+    )
+    n_demos = float(n_g.sum())
+    mean = _matvec(ridge_inv, p_sum).sum(axis=0) / n_demos
+    r_s = ridge_inv @ s_sum  # (G, K, K)
+    second = (r_s @ ridge_inv).sum(axis=0)  # Σ_i w_i w_iᵀ
+    cov = (priors.psi_scale * eye + second - n_demos * np.outer(mean, mean)) / (
+        priors.dof_term + n_demos
+    )
+    # Σ_i |ỹ_i − Φ w_i|² = Σ |ỹ_i|² − 2 tr(R S) + tr(R G R S) per group, with R = (G + rI)⁻¹.
+    resid = (
+        float(yy.sum())
+        - 2.0 * float(np.einsum("gkl,glk->", ridge_inv, s_sum))
+        + float(np.einsum("gkl,glk->", big_g @ ridge_inv, r_s))
+    )
+    return _EMStart(mean, 0.5 * (cov + cov.T), priors.noise(resid, n_obs))
+
+
+def _converged(objective: list[float], n_obs: float, tol: float) -> bool:
+    """EM's stopping rule: the last iteration improved by less than ``tol`` nats per scalar
+    observation."""
+    return len(objective) > 1 and (objective[-1] - objective[-2]) / n_obs < tol
+
+
+def _em_grouped(
+    priors: _MAPPriors,
+    big_g: np.ndarray,
+    p: np.ndarray,
+    big_s: np.ndarray,
+    yy: np.ndarray,
+    n_g: np.ndarray,
+    obs_per_demo: np.ndarray,
+    start: _EMStart,
+    max_iter: int,
+    tol: float,
+) -> _EMResult:
+    """MAP-EM for any number of sampling groups ``g`` (Gram ``G_g``, sums ``p_g``, ``S_g``,
+    ``yy_g`` = Σ |ỹ_i|² over the ``n_g`` members).  Returns (mean, cov, noise, objective,
+    converged) in the scaled units."""
+    k = priors.n_weights
+    eye = np.eye(k)
+    n_demos = float(n_g.sum())
+    group_obs = n_g * obs_per_demo
+    n_obs = float(group_obs.sum())
+    psi0 = priors.psi_scale * eye
+    mean, cov, noise = start.mean, start.cov, start.noise
+    objective: list[float] = []
+    converged = False
+    for _ in range(max_iter):
+        # E-step: posterior covariance A_g = (Σ⁻¹ + G_g / σ²)⁻¹ per sampling group; the
+        # posterior mean of demonstration i is m_i = A_g (Σ⁻¹μ + p_i / σ²).  Everything
+        # below uses per-group sums (p = Σ p_i, S = Σ p_i p_iᵀ) in vector form.
+        inv, logdet = _spd_inverse(cov[None], "the weight covariance")
+        cov_inv, logdet_cov = inv[0], float(logdet[0])
+        post_cov, logdet_prec = _spd_inverse(cov_inv + big_g / noise, "a posterior precision")
+        h = big_g @ mean  # G μ, (G, K)
+        a_h, a_p = _matvec(post_cov, h), _matvec(post_cov, p)
+        tr_as = np.einsum("gkl,glk->g", post_cov, big_s)
+
+        # Objective at the current parameters (Woodbury form of the marginal likelihood):
+        # Σ_i [r_i / σ² − u_iᵀ A u_i] with u_i = (p_i − G μ) / σ², summed per group.
+        rr = yy - 2.0 * (p @ mean) + n_g * (h @ mean)
+        u_a_u = (
+            tr_as - 2.0 * np.einsum("gk,gk->g", p, a_h) + n_g * np.einsum("gk,gk->g", h, a_h)
+        ) / noise**2
+        loglik = -0.5 * float(
+            (
+                group_obs * (_LOG_2PI + np.log(noise))
+                + n_g * (logdet_prec + logdet_cov)
+                + rr / noise
+                - u_a_u
+            ).sum()
+        )
+        trace_psi = priors.psi_scale * float(np.trace(cov_inv))
+        objective.append(loglik + priors.log_prior(logdet_cov, trace_psi, noise))
+        if _converged(objective, n_obs, tol):
+            converged = True
+            break
+
+        # M-step.  With c = Σ⁻¹μ, a = A c and q = A p:  Σ_i m_i = n a + q / σ², and
+        # Σ_i m_i m_iᵀ = n a aᵀ + (a qᵀ + q aᵀ) / σ² + A S A / σ⁴.
+        c = cov_inv @ mean
+        a_c = _matvec(post_cov, c)
+        asa = post_cov @ big_s @ post_cov
+        cross = a_c.T @ a_p
+        second = (a_c.T * n_g) @ a_c + (cross + cross.T) / noise + asa.sum(axis=0) / noise**2
+        # Expected squared residuals Σ_i [|ỹ_i|² − 2 m_iᵀ p_i + tr(G (m_i m_iᵀ + A))], with
+        # Σ_i m_iᵀ p_i = cᵀ q + tr(A S) / σ² and tr(G Σ_i m_i m_iᵀ) from the same terms.
+        g_a, g_q = _matvec(big_g, a_c), _matvec(big_g, a_p)
+        tr_gm2 = (
+            n_g * np.einsum("gk,gk->g", a_c, g_a)
+            + 2.0 * np.einsum("gk,gk->g", a_c, g_q) / noise
+            + np.einsum("gkl,glk->g", big_g, asa) / noise**2
+        )
+        sse = (
+            yy
+            - 2.0 * (a_p @ c + tr_as / noise)
+            + tr_gm2
+            + n_g * np.einsum("gkl,glk->g", big_g, post_cov)
+        )
+        mean = (n_g @ a_c + a_p.sum(axis=0) / noise) / n_demos
+        scatter = second - n_demos * np.outer(mean, mean) + np.einsum("g,gkl->kl", n_g, post_cov)
+        cov = priors.covariance(psi0, scatter, n_demos)
+        cov = 0.5 * (cov + cov.T)
+        noise = priors.noise(float(sse.sum()), n_obs)
+    return mean, cov, noise, objective, converged
+
+
+def _whitening(gram: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """Cholesky factor ``L`` of a Gram matrix ``ΦᵀΦ`` (n, n) and its inverse, or ``None`` when
+    it is not safe to whiten with: not positive definite, or a condition number that may
+    exceed 1e8 (bounded by ``‖L‖²_F ‖L⁻¹‖²_F``; one sampling of ``T ≥ n`` phases spread over
+    [0, 1] has about 3500 for the paper's 10 basis functions)."""
+    lapack = _lapack()
+    chol, info = lapack.dpotrf(gram, lower=1, clean=1)
+    if info != 0:
+        return None
+    chol_inv, info = lapack.dtrtri(chol, lower=1)
+    if info != 0 or float(np.vdot(chol, chol)) * float(np.vdot(chol_inv, chol_inv)) > 1e8:
+        return None
+    return chol, chol_inv
+
+
+def _em_whitened(
+    priors: _MAPPriors,
+    whitening: tuple[np.ndarray, np.ndarray],
+    n_dims: int,
+    p: np.ndarray,
+    s: np.ndarray,
+    yy: float,
+    n_g: np.ndarray,
+    obs_per_demo: np.ndarray,
+    start: _EMStart,
+    max_iter: int,
+    tol: float,
+) -> _EMResult:
+    """The iterations of :func:`_em_grouped` for one sampling group, in whitened weights.
+
+    With ``B = I_D ⊗ ΦᵀΦ = R Rᵀ`` (``R = I_D ⊗ L``, ``whitening = (L, L⁻¹)``) the weights
+    ``v = Rᵀ w`` see the orthonormal basis ``Φ R⁻ᵀ``: a demonstration's projection
+    ``p̃_i = R⁻¹ p_i`` is ``v_i`` plus white noise, ``p̃_i ~ N(μ̃, M)`` with ``M = Σ̃ + σ² I``,
+    and the rest of ``ỹ_i`` is noise alone.  Then the posterior covariance is
+    ``Ã = σ² (I − σ² M⁻¹)``, the posterior mean ``m̃_i = μ̃ + (I − σ² M⁻¹)(p̃_i − μ̃)``, and
+    the M-step and the marginal likelihood need one Cholesky factor of ``M`` and one of ``Σ̃``
+    (for the prior) per iteration, with the centred scatter ``S_c`` of the ``p̃_i`` computed
+    once.  The iterates are those of :func:`_em_grouped` mapped by ``v = Rᵀ w`` (the prior
+    maps to ``ψ̃₀ = Rᵀ ψ₀ R``), up to rounding: a test holds the two to each other.
+    """
+    lapack = _lapack()
+    potrf, trtri = lapack.dpotrf, lapack.dtrtri
+    k = priors.n_weights
+    n = float(n_g[0])
+    n_obs = n * float(obs_per_demo[0])
+    chol_gram, chol_gram_inv = whitening
+    nb = chol_gram.shape[0]
+    r, r_inv = np.zeros((k, k)), np.zeros((k, k))
+    for d in range(n_dims):  # the block diagonals I_D ⊗ L and I_D ⊗ L⁻¹
+        r[d * nb : (d + 1) * nb, d * nb : (d + 1) * nb] = chol_gram
+        r_inv[d * nb : (d + 1) * nb, d * nb : (d + 1) * nb] = chol_gram_inv
+    r_t = np.ascontiguousarray(r.T)
+    logdet_b = n_dims * 2.0 * float(np.log(chol_gram.diagonal()).sum())
+    p_bar = r_inv @ p / n  # mean of the p̃_i
+    s_t = r_inv @ s @ r_inv.T  # Σ p̃_i p̃_iᵀ
+    s_c = s_t - n * np.outer(p_bar, p_bar)
+    resid_perp = yy - float(np.trace(s_t))  # Σ |ỹ_i|² − |p̃_i|²: the part Φ cannot fit
+    perp_obs = n_obs - n * k
+    const = n_obs * _LOG_2PI
+    psi = priors.psi_scale * (r_t @ r)
+    mu = r_t @ start.mean
+    sig = r_t @ start.cov @ r
+    noise = start.noise
+    objective: list[float] = []
+    converged = False
+    for _ in range(max_iter):
+        m = sig.copy()
+        m.ravel()[:: k + 1] += noise  # M = Σ̃ + σ² I (a view of the diagonal)
+        chol_m, info_m = potrf(m, lower=1, clean=1)
+        chol_s, info_s = potrf(sig, lower=1, clean=1)
+        if info_s != 0 or info_m != 0:
+            what = "the weight covariance" if info_s != 0 else "a posterior precision"
+            raise InputError(
+                f"{what} is not positive definite (EM lost precision: are the demonstrations "
+                "degenerate, e.g. all identical?)"
+            )
+        # Zero upper triangles (``clean``) stay zero in the triangular inverses.
+        m_inv_half, _ = trtri(chol_m, lower=1)
+        m_inv = m_inv_half.T @ m_inv_half
+        s_inv_half, _ = trtri(chol_s, lower=1)
+        x = s_inv_half @ r_t  # tr(Σ_w⁻¹) = tr(R Σ̃⁻¹ Rᵀ) = |L_Σ̃⁻¹ Rᵀ|²_F
+        dev = p_bar - mu
+        m_dev = m_inv @ dev
+        y = m_inv @ s_c
+        quad = float(y.trace()) + n * float(dev @ m_dev)  # Σ_i (p̃_i − μ̃)ᵀ M⁻¹ (p̃_i − μ̃)
+        logdet_m = 2.0 * float(np.log(chol_m.diagonal()).sum())
+        logdet_cov = 2.0 * float(np.log(chol_s.diagonal()).sum()) - logdet_b  # log |Σ_w|
+        loglik = -0.5 * (
+            const + n * logdet_m + quad + perp_obs * math.log(noise) + resid_perp / noise
+        )
+        trace_psi = priors.psi_scale * float(np.vdot(x, x))
+        objective.append(loglik + priors.log_prior(logdet_cov, trace_psi, noise))
+        if _converged(objective, n_obs, tol):
+            converged = True
+            break
+
+        # M-step with the gain Γ = Σ̃ M⁻¹ = I − σ² M⁻¹:  Σ_i m̃_i = n (μ̃ + Γ (p̄ − μ̃)), the
+        # scatter of the m̃_i is Γ S_c Γ, and E|ỹ_i − Φ w_i|² sums to the unfitted part plus
+        # σ⁴ tr(M⁻² Σ (p̃_i − μ̃)(p̃_i − μ̃)ᵀ) plus n tr Ã.
+        post = m_inv * -(noise * noise)
+        post.ravel()[:: k + 1] += noise  # Ã = σ² Γ
+        mu = p_bar - noise * m_dev  # μ̃ + Γ (p̄ − μ̃)
+        g_s = s_c - noise * y  # Γ S_c
+        sse = (
+            resid_perp
+            + noise * noise * (float(np.vdot(m_inv, y)) + n * float(m_dev @ m_dev))
+            + n * float(post.trace())
+        )
+        # Only the lower triangle of Σ̃ is read (by potrf) until the end, where it is
+        # symmetrized: no need to symmetrize each iterate.
+        sig = priors.covariance(psi, g_s - noise * (g_s @ m_inv) + n * post, n)
+        noise = priors.noise(sse, n_obs)
+    mean = r_inv.T @ mu
+    cov = r_inv.T @ (0.5 * (sig + sig.T)) @ r_inv
+    return mean, 0.5 * (cov + cov.T), noise, objective, converged
 
 
 # ---------------------------------------------------------------------------------------------
@@ -685,18 +1004,21 @@ class ProMP:
         raw: list[_GroupSums] = []
         for block in blocks:
             for members, z in _group_phases(block.phases, PHASE_TOLERANCE):
-                y = block.values if members.size == block.index.size else block.values[members]
+                whole = members.size == block.index.size
+                y = block.values if whole else block.values[members]
+                n_g, t_len = y.shape[:2]
                 phi = self.basis(z)  # (T, n)
-                flat = y.reshape(-1, d)
+                # vec(Φᵀ Y_i), dimension-major: one matrix product of the (n_g·D, T) rows.
+                proj = (np.swapaxes(y, 1, 2).reshape(-1, t_len) @ phi).reshape(n_g, k)
                 raw.append(
                     _GroupSums(
                         index=block.index[members],
-                        t_len=y.shape[1],
+                        t_len=t_len,
                         phi=phi,
-                        sum_y=np.ones(flat.shape[0]) @ flat,
-                        sum_sq=float(np.einsum("ij,ij->", flat, flat)),
-                        # vec(Φᵀ Y_i), dimension-major: (n_g, D, n) from one tensor product.
-                        proj=np.tensordot(y, phi, axes=([1], [0])).reshape(y.shape[0], k),
+                        # Σ_t y_t = Σ_j (Φᵀ Y)_j: the normalized basis sums to one at every t.
+                        sum_y=proj.reshape(n_g, d, -1).sum(axis=(0, 2)),
+                        sum_sq=block.sum_sq if whole else float(np.vdot(y, y)),
+                        proj=proj,
                     )
                 )
         count = sum(r.index.size * r.t_len for r in raw)
@@ -751,6 +1073,10 @@ class ProMP:
         steps run on per-group sums of the data (``Σ_i vec(ΦᵀY_i)`` and its outer products):
         an iteration costs the same for 6 or 6000 demonstrations of one sampling.  The
         objective (``objective_``) is evaluated in closed form with the Woodbury identity.
+        When all demonstrations share one sampling (equal sampling, or ``n_phases``), the
+        same iterations run in whitened weights, where the basis is orthonormal and an
+        iteration needs two 30 × 30 Cholesky factors (see ``_em_whitened``); the results are
+        those of the general path to rounding.
 
         Parameters
         ----------
@@ -770,106 +1096,37 @@ class ProMP:
         self
         """
         stats = self._statistics(trajectories, times, n_phases)
-        k, n_demos = self.n_weights, stats.proj.shape[0]
-        big_g = self._block_diag(stats.gram)  # (G, K, K)
+        k = self.n_weights
+        priors = _MAPPriors(
+            k,
+            self.prior_dof,
+            self.prior_weight_scale,
+            self.prior_noise_count,
+            self.prior_noise_scale,
+        )
         n_g = stats.sizes  # (G,)
         n_obs = float((n_g * stats.obs_per_demo).sum())
-        eye = np.eye(k)
-        dof_term = self.prior_dof + k + 1
-        psi0 = self.prior_weight_scale * dof_term * eye  # ψ₀, in units of s²
-        a0 = 0.5 * self.prior_noise_count
-        b0 = a0 * self.prior_noise_scale
-        members = [np.flatnonzero(stats.group == g) for g in range(n_g.size)]
         # Per-group sums of the projections and their outer products: all EM needs.
-        p_sum = np.stack([stats.proj[idx].sum(axis=0) for idx in members])  # (G, K)
-        s_sum = np.stack([stats.proj[idx].T @ stats.proj[idx] for idx in members])  # (G, K, K)
-
-        # Initialise from per-demonstration MAP weights under the isotropic prior.
-        ridge = self.prior_noise_scale / self.prior_weight_scale
-        ridge_inv, _ = _spd_inverse(big_g + ridge * eye, "a Gram matrix")
-        w0 = np.empty_like(stats.proj)
-        for g, idx in enumerate(members):
-            w0[idx] = stats.proj[idx] @ ridge_inv[g].T
-        mean = w0.mean(axis=0)
-        dev = w0 - mean
-        cov = (psi0 + dev.T @ dev) / (self.prior_dof + n_demos + k + 1)
-        resid = (
-            stats.yy.sum()
-            - 2 * np.einsum("ik,ik->", w0, stats.proj)
-            + np.einsum("ik,ik->", w0, _per_group(big_g, w0, members))
+        if n_g.size == 1:
+            p_sum, s_sum = stats.proj.sum(axis=0)[None], (stats.proj.T @ stats.proj)[None]
+        else:
+            members = [np.flatnonzero(stats.group == g) for g in range(n_g.size)]
+            p_sum = np.stack([stats.proj[idx].sum(axis=0) for idx in members])  # (G, K)
+            s_sum = np.stack([stats.proj[idx].T @ stats.proj[idx] for idx in members])
+        big_g = self._block_diag(stats.gram)  # (G, K, K)
+        start = _initial_parameters(priors, big_g, p_sum, s_sum, stats.yy, n_g, n_obs)
+        whitening = _whitening(stats.gram[0]) if n_g.size == 1 else None
+        if whitening is not None:
+            em = _em_whitened
+            data = (whitening, self.n_dims, p_sum[0], s_sum[0], float(stats.yy[0]))
+        else:
+            em = _em_grouped
+            data = (big_g, p_sum, s_sum, stats.yy)
+        mean, cov, noise, objective, converged = em(
+            priors, *data, n_g, stats.obs_per_demo, start, self.max_iter, self.tol
         )
-        noise = (2 * b0 + resid) / (2 * a0 + n_obs + 2)
-
-        objective: list[float] = []
-        converged = False
-        prior_scale = self.prior_weight_scale * dof_term  # ψ₀ = prior_scale · I
-        denominator = self.prior_dof + n_demos + k + 1
-        p, big_s, yy = p_sum, s_sum, stats.yy
-        group_obs = n_g * stats.obs_per_demo
-        for _ in range(self.max_iter):
-            # E-step: posterior covariance A_g = (Σ⁻¹ + G_g / σ²)⁻¹ per sampling group; the
-            # posterior mean of demonstration i is m_i = A_g (Σ⁻¹μ + p_i / σ²).  Everything
-            # below uses per-group sums (p = Σ p_i, S = Σ p_i p_iᵀ) in vector form.
-            inv, logdet = _spd_inverse(cov[None], "the weight covariance")
-            cov_inv, logdet_cov = inv[0], float(logdet[0])
-            post_cov, logdet_prec = _spd_inverse(cov_inv + big_g / noise, "a posterior precision")
-            h = big_g @ mean  # G μ, (G, K)
-            a_h, a_p = _matvec(post_cov, h), _matvec(post_cov, p)
-            tr_as = np.einsum("gkl,glk->g", post_cov, big_s)
-
-            # Objective at the current parameters (Woodbury form of the marginal likelihood):
-            # Σ_i [r_i / σ² − u_iᵀ A u_i] with u_i = (p_i − G μ) / σ², summed per group.
-            rr = yy - 2.0 * (p @ mean) + n_g * (h @ mean)
-            u_a_u = (
-                tr_as - 2.0 * np.einsum("gk,gk->g", p, a_h) + n_g * np.einsum("gk,gk->g", h, a_h)
-            ) / noise**2
-            loglik = -0.5 * float(
-                (
-                    group_obs * (_LOG_2PI + np.log(noise))
-                    + n_g * (logdet_prec + logdet_cov)
-                    + rr / noise
-                    - u_a_u
-                ).sum()
-            )
-            log_prior = (
-                -0.5 * dof_term * logdet_cov
-                - 0.5 * prior_scale * float(np.trace(cov_inv))
-                - (a0 + 1) * np.log(noise)
-                - b0 / noise
-            )
-            objective.append(loglik + log_prior)
-            if len(objective) > 1 and (objective[-1] - objective[-2]) / n_obs < self.tol:
-                converged = True
-                break
-
-            # M-step.  With c = Σ⁻¹μ, a = A c and q = A p:  Σ_i m_i = n a + q / σ², and
-            # Σ_i m_i m_iᵀ = n a aᵀ + (a qᵀ + q aᵀ) / σ² + A S A / σ⁴.
-            c = cov_inv @ mean
-            a_c = _matvec(post_cov, c)
-            asa = post_cov @ big_s @ post_cov
-            cross = a_c.T @ a_p
-            second = (a_c.T * n_g) @ a_c + (cross + cross.T) / noise + asa.sum(axis=0) / noise**2
-            # Expected squared residuals Σ_i [|ỹ_i|² − 2 m_iᵀ p_i + tr(G (m_i m_iᵀ + A))], with
-            # Σ_i m_iᵀ p_i = cᵀ q + tr(A S) / σ² and tr(G Σ_i m_i m_iᵀ) from the same terms.
-            g_a, g_q = _matvec(big_g, a_c), _matvec(big_g, a_p)
-            tr_gm2 = (
-                n_g * np.einsum("gk,gk->g", a_c, g_a)
-                + 2.0 * np.einsum("gk,gk->g", a_c, g_q) / noise
-                + np.einsum("gkl,glk->g", big_g, asa) / noise**2
-            )
-            sse = (
-                yy
-                - 2.0 * (a_p @ c + tr_as / noise)
-                + tr_gm2
-                + n_g * np.einsum("gkl,glk->g", big_g, post_cov)
-            )
-            mean = (n_g @ a_c + a_p.sum(axis=0) / noise) / n_demos
-            scatter = second - n_demos * np.outer(mean, mean)
-            cov = (
-                prior_scale * eye + scatter + np.einsum("g,gkl->kl", n_g, post_cov)
-            ) / denominator
-            cov = 0.5 * (cov + cov.T)
-            noise = (2 * b0 + float(sse.sum())) / (2 * a0 + n_obs + 2)
+        dof_term = priors.dof_term
+        a0 = priors.a0
 
         # Back to the data's units: y = s ỹ + centre, and a constant offset is the weight
         # vector centre ⊗ 1 because the normalized basis sums to one at every phase.
