@@ -7,8 +7,8 @@ predicted endpoint and that of a baseline scene (here: the mean training scene) 
 contribution per input, with **completeness**: the contributions add up to exactly
 ``g(f) − g(f̄)``.  For a ReLU network the integral along the straight path from the baseline is
 a finite sum: the network is linear between the points where a unit switches on or off, so
-:func:`integrated_gradients` walks the path from one switch to the next and adds each piece's
-gradient times its length — exact up to rounding, no Riemann-sum error.
+:func:`integrated_gradients` finds every switch along the path and adds each piece's gradient
+times its length — exact up to rounding, no Riemann-sum error.
 
 The result is grouped by feature vector f1..f7 (:data:`dkmp.landmarks.FEATURE_NAMES`) and put
 in a sentence a surgeon can read.
@@ -146,43 +146,11 @@ def integrated_gradients(
     skip_after = net.config.layers_per_block - 1
     start = (x0 - x_scaler.mean) * inv_std  # standardized input at α = 0
     delta = (x - x0) * inv_std  # its change per unit α
-    n_hidden = len(weights) - 1
-    integrated = np.zeros((weights[-1].shape[1], n_in))  # ∫ ∂out/∂x̂ dα, (out, in)
-    alpha, segments = 0.0, 0
-    while alpha < 1.0 and segments < 100_000:
-        # Forward: the layer inputs as value + t · slope (two rows), the pattern just after α
-        # (on if positive, or zero and rising), and where with this pattern a unit would next
-        # switch (its pre-activation crosses zero).
-        h = np.stack([start + alpha * delta, delta])
-        step = 1.0 - alpha
-        masks = []
-        for i, (w, b) in enumerate(zip(weights[:-1], biases[:-1])):
-            z = h @ w
-            z[0] += b
-            on = (z[0] > 0) | ((z[0] == 0) & (z[1] > 0))
-            crossing = z[0] * z[1] < 0
-            if crossing.any():
-                step = min(step, float((-z[0, crossing] / z[1, crossing]).min()))
-            h = z * on
-            masks.append(on)
-            if i == skip_after:
-                skip = h
-        h = h + skip
-        # Backward: the segment's Jacobian ∂out/∂x̂ (out, in), three rows through the layers
-        # (cheaper than carrying the 21 input directions forward).
-        head = weights[-1].T  # ∂out/∂(h2 + h1): the same for block 2's output and the skip
-        grad = head
-        for i in range(n_hidden - 1, -1, -1):
-            if i == skip_after:  # grad is ∂out/∂h1 through block 2; add the skip's share
-                grad = grad + head
-            grad = (grad * masks[i]) @ weights[i].T
-        step = max(step, 1e-12)  # a unit exactly at a switch: move past it
-        integrated += min(step, 1.0 - alpha) * grad
-        alpha += step
-        segments += 1
-    integrated = integrated.T  # (in, out)
+    alphas = _switch_points(weights, biases, skip_after, start, delta)
+    # ∫ ∂out/∂x̂ dα: the network is linear on each piece, (out, in) → (in, out).
+    integrated = _integrated_jacobian(weights, biases, skip_after, alphas, start, delta).T
     # ∂g/∂x = diag(1/s) ∂net/∂x̂ · diag(s'); IG_i = (x_i − x0_i) ∫ ∂g/∂x_i dα.
-    per_input = ((x - x0) * inv_std)[:, None] * integrated * y_std[None, :]
+    per_input = delta[:, None] * integrated * y_std[None, :]
     endpoint = _forward(weights, biases, skip_after, (x - x_scaler.mean) * inv_std)
     base = _forward(weights, biases, skip_after, start)
     to_world = lambda out: out * y_std + y_scaler.mean  # noqa: E731
@@ -190,8 +158,70 @@ def integrated_gradients(
         per_input.reshape(7, -1, per_input.shape[1]),
         to_world(endpoint),
         to_world(base),
-        segments,
+        int(np.count_nonzero(np.diff(alphas) > 0)),
     )
+
+
+#: Most linear pieces followed along one path; past them the path is cut short (a safeguard
+#: for pathological weights: a trained network has a few hundred).
+MAX_SEGMENTS = 100_000
+
+
+def _switch_points(weights, biases, skip_after, start, delta) -> np.ndarray:
+    """The α in [0, 1] where a unit of the network switches on or off along
+    ``start + α · delta``, sorted, with 0 and 1 (or the point :data:`MAX_SEGMENTS` stops at).
+
+    Layer by layer: between two consecutive points already found, every layer input so far is
+    linear in α, so each pre-activation of the next layer is too and crosses zero at most once,
+    where its values at the two ends change sign.  The crossings become new points, where the
+    pre-activations (and the skip) follow by linear interpolation.  One matrix product per
+    layer for all points, instead of one forward pass per piece.
+    """
+    alphas = np.array([0.0, 1.0])
+    h = np.stack([start, start + delta])  # the layer's input at the points
+    skip = None  # block 1's output at the points, once past it
+    for i, (w, b) in enumerate(zip(weights[:-1], biases[:-1])):
+        z = h @ w + b
+        k, unit = np.nonzero(z[:-1] * z[1:] < 0)  # interval k: points k and k + 1
+        if k.size:
+            frac = (z[k, unit] / (z[k, unit] - z[k + 1, unit]))[:, None]
+            carried = [alphas[:, None], z] + ([] if skip is None else [skip])
+            new = [c[k] + frac * (c[k + 1] - c[k]) for c in carried]
+            order = np.argsort(np.concatenate([alphas, new[0][:, 0]]), kind="stable")
+            order = order[: MAX_SEGMENTS + 1]
+            column, z, *rest = [np.concatenate([c, n])[order] for c, n in zip(carried, new)]
+            alphas, skip = column[:, 0], (rest[0] if rest else None)
+        h = np.maximum(z, 0.0)
+        if i == skip_after:
+            skip = h
+    return alphas
+
+
+def _integrated_jacobian(weights, biases, skip_after, alphas, start, delta) -> np.ndarray:
+    """``Σ length · ∂out/∂x̂`` over the linear pieces between ``alphas``, shape (out, in).
+
+    Each piece's on/off pattern is the one at its middle; then three rows per piece go back
+    through the layers (cheaper than carrying the input directions forward), each weighted by
+    its piece's length from the start so that the sum can close the last product.
+    """
+    lengths = np.diff(alphas)
+    masks = []
+    h = start + (0.5 * (alphas[:-1] + alphas[1:]))[:, None] * delta
+    for w, b in zip(weights[:-1], biases[:-1]):  # the skip joins after: no unit sees it
+        z = h @ w + b
+        masks.append(z > 0)
+        h = np.maximum(z, 0.0)
+    head = weights[-1].T  # ∂out/∂(h2 + h1): the same for block 2's output and the skip
+    weighted = lengths[:, None, None] * head  # (M, out, width)
+    grad = weighted
+    for i in range(len(weights) - 2, -1, -1):
+        if i == skip_after:  # grad is ∂out/∂h1 through block 2; add the skip's share
+            grad = grad + weighted
+        grad = grad * masks[i][:, None, :]
+        if i:  # one product for all pieces' rows
+            grad = (grad.reshape(-1, grad.shape[2]) @ weights[i].T).reshape(grad.shape)
+    # The first layer's product is the same for every piece: close it once, after the sum.
+    return grad.sum(axis=0) @ weights[0].T
 
 
 def _forward(weights, biases, skip_after, x):
