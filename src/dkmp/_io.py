@@ -28,9 +28,7 @@ import hashlib
 import json
 import os
 import re
-import secrets
 import shutil
-import socket
 import sys
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -64,12 +62,16 @@ _LIVE: set[str] = set()
 @functools.cache
 def _host_tag() -> str:
     """Eight hex digits naming this host: a process id only means something on its own host."""
+    # Imported here: the socket module takes milliseconds to load, and most runs of most
+    # commands (predict) never name a temporary.
+    import socket
+
     return hashlib.sha1(socket.gethostname().encode()).hexdigest()[:8]
 
 
 def _temporary_name(target: Path, kind: str = "tmp") -> Path:
     name = target.name[:_NAME_KEEP] or "output"
-    token = secrets.token_hex(4)
+    token = os.urandom(4).hex()  # what secrets.token_hex(4) is
     return target.parent / f".{name}.{_host_tag()}-{os.getpid()}.{token}.dkmp-{kind}"
 
 
