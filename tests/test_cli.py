@@ -3,7 +3,7 @@ import json
 import numpy as np
 import pytest
 
-from dkmp.cli import main
+from dkmp.cli import COMMAND_MODULES, build_parser, chosen_command, main
 from dkmp.data import write_dataset
 from dkmp.synthetic import toy_dataset
 
@@ -139,6 +139,49 @@ def test_help_for_every_command(capsys):
             main([cmd, "--help"])
         assert exc.value.code == 0
         assert "usage: dkmp" in capsys.readouterr().out
+
+
+def test_a_single_commands_parser_is_the_one_of_the_full_parser():
+    full = build_parser()
+    for name, parser in full.commands.items():
+        one = build_parser(name)
+        assert one.commands[name].format_help() == parser.format_help(), name
+        assert one.commands[name].format_usage() == parser.format_usage(), name
+    others = {c for _, commands in COMMAND_MODULES for c in commands}
+    assert others <= set(full.commands)  # the table names what the modules register
+    assert set(build_parser("predict").commands).isdisjoint(others)
+    assert build_parser("no-such-command").commands.keys() == full.commands.keys()
+
+
+@pytest.mark.parametrize(
+    ("argv", "command"),
+    [
+        (["predict", "--model", "m"], "predict"),
+        (["--debug", "trial", "--help"], "trial"),
+        (["--deb", "split", "x.h5"], "split"),
+        (["--help", "predict"], None),
+        (["-h"], None),
+        (["--d"], None),
+        (["--debug=1", "predict"], None),
+        (["--", "predict"], None),
+        ([], None),
+    ],
+)
+def test_the_command_is_known_before_parsing_only_when_it_is_sure(argv, command):
+    assert chosen_command(argv) == command
+
+
+def test_top_level_help_and_errors_list_every_command(capsys):
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    listed = capsys.readouterr().out
+    for name in build_parser().commands:
+        assert f"    {name} " in listed or f"    {name}\n" in listed
+    with pytest.raises(SystemExit) as exc:
+        main(["--debug", "predcit"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert "invalid choice: 'predcit'" in err and "'gui'" in err and "'predict'" in err
 
 
 def test_demo_small(tmp_path, capsys):

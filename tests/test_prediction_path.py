@@ -60,6 +60,44 @@ def test_dkmp_predict_runs_without_torch_and_h5py(trained_policy, tmp_path, land
     assert result["trajectory"][-1] == pytest.approx(expected[-1].tolist(), abs=1e-12)
 
 
+#: What ``dkmp predict`` has no use for: other commands' modules and the heavy libraries they
+#: load (each would add to its start-up time).
+_NOT_FOR_PREDICT = (
+    "torch",
+    "h5py",
+    "scipy",
+    "matplotlib",
+    "mujoco",
+    "PIL",
+    "viser",
+    "rosbags",
+    "dkmp.data",
+    "dkmp.methods",
+    "dkmp.sim",
+    "dkmp.importers",
+    "dkmp.data_command",
+    "dkmp.study_command",
+    "dkmp.execution",
+    "dkmp.gui",
+)
+
+
+def test_dkmp_predict_imports_only_what_it_needs(trained_policy, tmp_path, landmarks):
+    model = tmp_path / "model"
+    trained_policy.save(model)
+    lm = tmp_path / "lm.json"
+    lm.write_text(json.dumps({n: p.tolist() for n, p in zip(LANDMARK_NAMES, landmarks)}))
+    proc = _run(
+        "import contextlib, io, sys\n"
+        "from dkmp.cli import main\n"
+        "with contextlib.redirect_stdout(io.StringIO()):\n"
+        f"    code = main(['predict', '--model', {str(model)!r}, '--landmarks', {str(lm)!r}])\n"
+        f"print(code, sorted(m for m in {_NOT_FOR_PREDICT!r} if m in sys.modules))\n",
+        blocked="",
+    )
+    assert proc.stdout.strip() == "0 []", proc.stdout + proc.stderr
+
+
 def test_training_without_torch_says_what_to_install(toy_phantom):
     proc = _run(
         "from dkmp.policy import DKMPPolicy\n"

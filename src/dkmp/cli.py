@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import functools
+import importlib
 import json
 import math
 import os
@@ -727,7 +728,59 @@ class _Parser(argparse.ArgumentParser):
         self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
-def build_parser() -> _Parser:
+#: The modules that register the other commands, in the order of ``dkmp --help``, with the
+#: commands each adds.  Each imports what its commands need only when they run (rosbags, MuJoCo,
+#: viser, ...).
+COMMAND_MODULES: tuple[tuple[str, tuple[str, ...]], ...] = (
+    ("dkmp.sim.command", ("simulate",)),  # the optional extra dkmp[sim]
+    ("dkmp.importers.command", ("import-bag",)),
+    ("dkmp.data_command", ("split",)),
+    ("dkmp.study_command", ("study",)),
+    ("dkmp.execution.command", ("execute",)),
+    ("dkmp.execution.trial_command", ("trial", "teleop")),
+    ("dkmp.gui.command", ("gui",)),
+)
+_OPTIONAL_COMMAND_MODULES = ("dkmp.sim.command",)
+
+
+def _register_other_commands(sub: argparse._SubParsersAction, command: str | None) -> bool:
+    """Add the commands of :data:`COMMAND_MODULES` to ``sub``: all, or with ``command`` only
+    the module of ``command`` (none for dkmp's own).  False if ``command`` names none of them (a
+    typo, or the command of an extra that is not installed)."""
+    if command in _OWN_COMMANDS:
+        return True
+    found = command is None
+    for module, commands in COMMAND_MODULES:
+        if command is not None and command not in commands:
+            continue
+        try:
+            register = importlib.import_module(module).register
+        except ImportError:
+            if module not in _OPTIONAL_COMMAND_MODULES:
+                raise
+            continue
+        register(sub)
+        found = True
+    return found
+
+
+def chosen_command(argv: Sequence[str]) -> str | None:
+    """The command ``dkmp ARGV`` runs, when parsing it needs that command's parser only: the
+    first argument, after nothing but ``--debug`` (or an abbreviation argparse accepts).  None
+    when it may need all (``--help``, an error that lists the commands, anything unusual)."""
+    for arg in argv:
+        if not arg.startswith("-"):
+            return arg
+        if not (len(arg) > 2 and "--debug".startswith(arg)):
+            return None
+    return None
+
+
+def build_parser(command: str | None = None) -> _Parser:
+    """The ``dkmp`` parser with every command, or enough to parse a command line of
+    ``command`` (see :func:`chosen_command`): then only the module that registers it is
+    imported, and the other commands' parsers are left out (``dkmp predict`` starts faster).
+    """
     parser = _Parser(
         prog="dkmp",
         description="Domain knowledge-informed movement primitives for gallbladder retraction.",
@@ -916,30 +969,8 @@ def build_parser() -> _Parser:
     _add_training(p)
     p.set_defaults(func=cmd_reproduce)
 
-    try:
-        from dkmp.sim.command import register
-    except ImportError:
-        pass  # the simulator is the optional extra dkmp[sim]
-    else:
-        register(sub)
-    from dkmp.importers.command import register as register_import_bag
-
-    register_import_bag(sub)  # rosbags is imported only when the command runs
-    from dkmp.data_command import register as register_split
-
-    register_split(sub)
-    from dkmp.study_command import register as register_study
-
-    register_study(sub)
-    from dkmp.execution.command import register as register_execute
-
-    register_execute(sub)  # MuJoCo is imported only when the command runs
-    from dkmp.execution.trial_command import register as register_trial
-
-    register_trial(sub)  # trial, teleop: MuJoCo is imported only when they run
-    from dkmp.gui.command import register as register_gui
-
-    register_gui(sub)  # viser (the gui extra) is imported only when the command runs
+    if not _register_other_commands(sub, command):
+        return build_parser()  # the command is not there: argparse's error lists all
     for p in sub.choices.values():
         _add_debug(p)
         p.epilog = p.epilog or EPILOG
@@ -992,7 +1023,7 @@ def _silence_stdout() -> None:
 def main(argv: Sequence[str] | None = None) -> int:
     """Run ``dkmp ARGV``; return the exit status (argparse's own errors and ``--help`` raise
     SystemExit with status 2 and 0)."""
-    parser = build_parser()
+    parser = build_parser(chosen_command(sys.argv[1:] if argv is None else argv))
     args = parser.parse_args(argv)
     command = args.command
     with warnings.catch_warnings():

@@ -3,6 +3,7 @@ Wilson interval, seeds, surgeon choices and command-line models."""
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -229,3 +230,18 @@ def test_trial_command_default_matches_the_surgeon_config():
     from dkmp.execution.trial_command import DEFAULT_MAX_RETRACTIONS
 
     assert DEFAULT_MAX_RETRACTIONS == SurgeonConfig().max_retractions
+
+
+def test_trial_and_teleop_choose_the_headless_gl_backend_as_dkmp_sim_does(monkeypatch):
+    # Parsing `dkmp trial` does not import dkmp.sim, whose import chooses the backend: the
+    # commands choose it themselves, with OSMesa where EGL is missing.
+    import dkmp.sim._mujoco as gl
+    from dkmp.execution.trial_command import _choose_gl_backend
+
+    monkeypatch.setattr(gl, "_backend_library_present", lambda backend: backend == "osmesa")
+    monkeypatch.delenv("MUJOCO_GL", raising=False)
+    _choose_gl_backend()
+    assert os.environ["MUJOCO_GL"] == "osmesa"
+    monkeypatch.setenv("MUJOCO_GL", "glfw")  # the user's choice stays
+    _choose_gl_backend()
+    assert os.environ["MUJOCO_GL"] == "glfw"

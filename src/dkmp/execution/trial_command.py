@@ -197,6 +197,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run_teleop_command)
 
 
+def _choose_gl_backend() -> None:
+    """Set MuJoCo's headless OpenGL default (EGL, else OSMesa; a value the user set stays)
+    before the trial's worker processes or the viewer start: importing :mod:`dkmp.sim` sets it,
+    and parsing a ``dkmp trial`` or ``dkmp teleop`` command line does not import it."""
+    from dkmp.sim._mujoco import set_gl_default
+
+    set_gl_default()
+
+
 def _say(text: str) -> None:
     print(f"dkmp trial: {text}", file=sys.stderr, flush=True)
 
@@ -262,7 +271,7 @@ def run_trial_command(args: argparse.Namespace) -> int:
                 raise InputError(f"--model {path}: holds no model.json (not a DKMP model)")
             inputs[f"--model ({scenario})"] = path
     check_outputs([Output("--out", args.out, directory=True)], inputs, args.force)
-    os.environ.setdefault("MUJOCO_GL", "egl")
+    _choose_gl_backend()
     say = (lambda text: None) if args.quiet else _say
     resolved: dict[str, str] = {}
     for scenario, path in models.items():
@@ -367,7 +376,7 @@ def run_teleop_command(args: argparse.Namespace) -> int:
     if view_kind == "auto":
         has_display = bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
         view_kind = "window" if has_display else "png"
-    os.environ.setdefault("MUJOCO_GL", "egl")
+    _choose_gl_backend()
     # The input first (the keyboard fails without a terminal, the gamepad without a device),
     # put back or closed whatever happens next.
     if script is not None:
