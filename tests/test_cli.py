@@ -149,7 +149,8 @@ def test_a_single_commands_parser_is_the_one_of_the_full_parser():
         assert one.commands[name].format_usage() == parser.format_usage(), name
     others = {c for _, commands in COMMAND_MODULES for c in commands}
     assert others <= set(full.commands)  # the table names what the modules register
-    assert set(build_parser("predict").commands).isdisjoint(others)
+    assert set(build_parser("predict").commands) == {"predict"}
+    assert set(build_parser("teleop").commands) == {"trial", "teleop"}  # one module
     assert build_parser("no-such-command").commands.keys() == full.commands.keys()
 
 

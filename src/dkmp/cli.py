@@ -655,7 +655,6 @@ OTHER_COMMAND_PATHS: dict[str, tuple[dict[str, str], dict[str, str]]] = {
 }
 #: Seeds of those commands' options, checked against the limit of ``--seed``.
 OTHER_COMMAND_SEEDS = {"seed": "--seed", "split_seed": "--split-seed"}
-_OWN_COMMANDS = ("train", "evaluate", "predict", "demo", "reproduce")
 
 
 def _check_other_command(args: argparse.Namespace) -> None:
@@ -776,20 +775,7 @@ def chosen_command(argv: Sequence[str]) -> str | None:
     return None
 
 
-def build_parser(command: str | None = None) -> _Parser:
-    """The ``dkmp`` parser with every command, or enough to parse a command line of
-    ``command`` (see :func:`chosen_command`): then only the module that registers it is
-    imported, and the other commands' parsers are left out (``dkmp predict`` starts faster).
-    """
-    parser = _Parser(
-        prog="dkmp",
-        description="Domain knowledge-informed movement primitives for gallbladder retraction.",
-        epilog=EPILOG,
-    )
-    _add_debug(parser, top=True)
-    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    demos_help = f"a multiple of 6 from 12 to {DEMOS_MAX}"
-
+def _add_train(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "train",
         help="train DKMP on a dataset's train/val split",
@@ -801,6 +787,8 @@ def build_parser(command: str | None = None) -> _Parser:
     _add_training(p)
     p.set_defaults(func=cmd_train)
 
+
+def _add_evaluate(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "evaluate",
         help="evaluate a model on a dataset split",
@@ -818,6 +806,8 @@ def build_parser(command: str | None = None) -> _Parser:
     _add_common(p, seed=False)
     p.set_defaults(func=cmd_evaluate)
 
+
+def _add_predict(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "predict",
         help="predict a retraction from landmarks (clicked, or proposed from the scene)",
@@ -889,6 +879,10 @@ def build_parser(command: str | None = None) -> _Parser:
     )
     p.set_defaults(func=cmd_predict)
 
+
+def _add_demo(sub: argparse._SubParsersAction) -> None:
+    demos_help = f"a multiple of 6 from 12 to {DEMOS_MAX}"
+
     p = sub.add_parser(
         "demo",
         help="the main job on an embedded default (toy data)",
@@ -912,6 +906,8 @@ def build_parser(command: str | None = None) -> _Parser:
     _add_training(p)
     p.set_defaults(func=cmd_demo)
 
+
+def _add_reproduce(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "reproduce",
         help="the paper's evaluation: Table I, success rates, Fig. 4",
@@ -969,6 +965,34 @@ def build_parser(command: str | None = None) -> _Parser:
     _add_training(p)
     p.set_defaults(func=cmd_reproduce)
 
+
+#: dkmp's own commands, in the order of ``dkmp --help``, with the function adding each one's
+#: parser.
+_OWN_PARSERS: dict[str, Callable[[argparse._SubParsersAction], None]] = {
+    "train": _add_train,
+    "evaluate": _add_evaluate,
+    "predict": _add_predict,
+    "demo": _add_demo,
+    "reproduce": _add_reproduce,
+}
+_OWN_COMMANDS = tuple(_OWN_PARSERS)
+
+
+def build_parser(command: str | None = None) -> _Parser:
+    """The ``dkmp`` parser with every command, or enough to parse a command line of
+    ``command`` (see :func:`chosen_command`): then only that command's parser is built and only
+    the module that registers it imported (``dkmp predict`` starts faster).
+    """
+    parser = _Parser(
+        prog="dkmp",
+        description="Domain knowledge-informed movement primitives for gallbladder retraction.",
+        epilog=EPILOG,
+    )
+    _add_debug(parser, top=True)
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for name, add in _OWN_PARSERS.items():
+        if command is None or name == command:
+            add(sub)
     if not _register_other_commands(sub, command):
         return build_parser()  # the command is not there: argparse's error lists all
     for p in sub.choices.values():
