@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import functools
+import importlib
 import json
 import math
 import os
@@ -654,7 +655,6 @@ OTHER_COMMAND_PATHS: dict[str, tuple[dict[str, str], dict[str, str]]] = {
 }
 #: Seeds of those commands' options, checked against the limit of ``--seed``.
 OTHER_COMMAND_SEEDS = {"seed": "--seed", "split_seed": "--split-seed"}
-_OWN_COMMANDS = ("train", "evaluate", "predict", "demo", "reproduce")
 
 
 def _check_other_command(args: argparse.Namespace) -> None:
@@ -727,16 +727,55 @@ class _Parser(argparse.ArgumentParser):
         self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
-def build_parser() -> _Parser:
-    parser = _Parser(
-        prog="dkmp",
-        description="Domain knowledge-informed movement primitives for gallbladder retraction.",
-        epilog=EPILOG,
-    )
-    _add_debug(parser, top=True)
-    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    demos_help = f"a multiple of 6 from 12 to {DEMOS_MAX}"
+#: The modules that register the other commands, in the order of ``dkmp --help``, with the
+#: commands each adds.  Each imports what its commands need only when they run (rosbags, MuJoCo,
+#: viser, ...).
+COMMAND_MODULES: tuple[tuple[str, tuple[str, ...]], ...] = (
+    ("dkmp.sim.command", ("simulate",)),  # the optional extra dkmp[sim]
+    ("dkmp.importers.command", ("import-bag",)),
+    ("dkmp.data_command", ("split",)),
+    ("dkmp.study_command", ("study",)),
+    ("dkmp.execution.command", ("execute",)),
+    ("dkmp.execution.trial_command", ("trial", "teleop")),
+    ("dkmp.gui.command", ("gui",)),
+)
+_OPTIONAL_COMMAND_MODULES = ("dkmp.sim.command",)
 
+
+def _register_other_commands(sub: argparse._SubParsersAction, command: str | None) -> bool:
+    """Add the commands of :data:`COMMAND_MODULES` to ``sub``: all, or with ``command`` only
+    the module of ``command`` (none for dkmp's own).  False if ``command`` names none of them (a
+    typo, or the command of an extra that is not installed)."""
+    if command in _OWN_COMMANDS:
+        return True
+    found = command is None
+    for module, commands in COMMAND_MODULES:
+        if command is not None and command not in commands:
+            continue
+        try:
+            register = importlib.import_module(module).register
+        except ImportError:
+            if module not in _OPTIONAL_COMMAND_MODULES:
+                raise
+            continue
+        register(sub)
+        found = True
+    return found
+
+
+def chosen_command(argv: Sequence[str]) -> str | None:
+    """The command ``dkmp ARGV`` runs, when parsing it needs that command's parser only: the
+    first argument, after nothing but ``--debug`` (or an abbreviation argparse accepts).  None
+    when it may need all (``--help``, an error that lists the commands, anything unusual)."""
+    for arg in argv:
+        if not arg.startswith("-"):
+            return arg
+        if not (len(arg) > 2 and "--debug".startswith(arg)):
+            return None
+    return None
+
+
+def _add_train(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "train",
         help="train DKMP on a dataset's train/val split",
@@ -748,6 +787,8 @@ def build_parser() -> _Parser:
     _add_training(p)
     p.set_defaults(func=cmd_train)
 
+
+def _add_evaluate(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "evaluate",
         help="evaluate a model on a dataset split",
@@ -765,6 +806,8 @@ def build_parser() -> _Parser:
     _add_common(p, seed=False)
     p.set_defaults(func=cmd_evaluate)
 
+
+def _add_predict(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "predict",
         help="predict a retraction from landmarks (clicked, or proposed from the scene)",
@@ -836,6 +879,10 @@ def build_parser() -> _Parser:
     )
     p.set_defaults(func=cmd_predict)
 
+
+def _add_demo(sub: argparse._SubParsersAction) -> None:
+    demos_help = f"a multiple of 6 from 12 to {DEMOS_MAX}"
+
     p = sub.add_parser(
         "demo",
         help="the main job on an embedded default (toy data)",
@@ -859,6 +906,8 @@ def build_parser() -> _Parser:
     _add_training(p)
     p.set_defaults(func=cmd_demo)
 
+
+def _add_reproduce(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "reproduce",
         help="the paper's evaluation: Table I, success rates, Fig. 4",
@@ -916,30 +965,36 @@ def build_parser() -> _Parser:
     _add_training(p)
     p.set_defaults(func=cmd_reproduce)
 
-    try:
-        from dkmp.sim.command import register
-    except ImportError:
-        pass  # the simulator is the optional extra dkmp[sim]
-    else:
-        register(sub)
-    from dkmp.importers.command import register as register_import_bag
 
-    register_import_bag(sub)  # rosbags is imported only when the command runs
-    from dkmp.data_command import register as register_split
+#: dkmp's own commands, in the order of ``dkmp --help``, with the function adding each one's
+#: parser.
+_OWN_PARSERS: dict[str, Callable[[argparse._SubParsersAction], None]] = {
+    "train": _add_train,
+    "evaluate": _add_evaluate,
+    "predict": _add_predict,
+    "demo": _add_demo,
+    "reproduce": _add_reproduce,
+}
+_OWN_COMMANDS = tuple(_OWN_PARSERS)
 
-    register_split(sub)
-    from dkmp.study_command import register as register_study
 
-    register_study(sub)
-    from dkmp.execution.command import register as register_execute
-
-    register_execute(sub)  # MuJoCo is imported only when the command runs
-    from dkmp.execution.trial_command import register as register_trial
-
-    register_trial(sub)  # trial, teleop: MuJoCo is imported only when they run
-    from dkmp.gui.command import register as register_gui
-
-    register_gui(sub)  # viser (the gui extra) is imported only when the command runs
+def build_parser(command: str | None = None) -> _Parser:
+    """The ``dkmp`` parser with every command, or enough to parse a command line of
+    ``command`` (see :func:`chosen_command`): then only that command's parser is built and only
+    the module that registers it imported (``dkmp predict`` starts faster).
+    """
+    parser = _Parser(
+        prog="dkmp",
+        description="Domain knowledge-informed movement primitives for gallbladder retraction.",
+        epilog=EPILOG,
+    )
+    _add_debug(parser, top=True)
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for name, add in _OWN_PARSERS.items():
+        if command is None or name == command:
+            add(sub)
+    if not _register_other_commands(sub, command):
+        return build_parser()  # the command is not there: argparse's error lists all
     for p in sub.choices.values():
         _add_debug(p)
         p.epilog = p.epilog or EPILOG
@@ -992,7 +1047,7 @@ def _silence_stdout() -> None:
 def main(argv: Sequence[str] | None = None) -> int:
     """Run ``dkmp ARGV``; return the exit status (argparse's own errors and ``--help`` raise
     SystemExit with status 2 and 0)."""
-    parser = build_parser()
+    parser = build_parser(chosen_command(sys.argv[1:] if argv is None else argv))
     args = parser.parse_args(argv)
     command = args.command
     with warnings.catch_warnings():
