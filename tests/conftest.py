@@ -12,7 +12,12 @@ import torch
 
 from dkmp.endpoint import TrainingConfig
 from dkmp.policy import DKMPConfig, DKMPPolicy
+from dkmp.sim._mujoco import set_gl_default
 from dkmp.synthetic import toy_dataset
+
+# A headless GL backend before any test's importorskip("mujoco") imports MuJoCo (which reads
+# MUJOCO_GL once, at import): the suite must not depend on the caller having set it.
+set_gl_default()
 
 torch.set_num_threads(1)
 
