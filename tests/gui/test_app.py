@@ -416,3 +416,28 @@ def test_dkmp_gui_takes_a_threshold_only_with_propose():
     with pytest.raises(SystemExit):
         parser.parse_args(["gui", "--propose", "--confidence-threshold", "1.5"])
     assert parser.parse_args(["gui", "--propose"]).propose
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--scene", "s.h5", "--scenario", "ex-vivo"], "argument --scenario: only for a live"),
+        (["--scene", "s.h5", "--seed", "3"], "argument --seed: only for a live"),
+        (["--scene", "s.h5", "--steps", "2"], "argument --steps: only for a live"),
+        (["--scene", "s.h5", "--no-realtime"], "argument --no-realtime: only for a live"),
+        (["--demo", "2"], "argument --demo: only with --scene"),
+    ],
+)
+def test_dkmp_gui_refuses_options_of_the_other_source(argv, message):
+    """A recorded scene is not simulated and a live surgery has no recorded demonstration:
+    their options are refused before anything is opened, not silently ignored."""
+    import argparse
+
+    from dkmp.cli import UsageError
+    from dkmp.gui.command import register, run_gui
+
+    parser = argparse.ArgumentParser(prog="dkmp")
+    register(parser.add_subparsers())
+    args = parser.parse_args(["gui", "--port", "0", *argv])
+    with pytest.raises(UsageError, match=message):
+        run_gui(args)

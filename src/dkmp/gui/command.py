@@ -45,14 +45,16 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument(
         "--scenario",
         choices=("phantom", "ex-vivo"),
-        default="phantom",
+        default=None,  # None: not given (the live defaults are set in run_gui)
         help="live surgery: the simulated specimen and its force limit (default phantom)",
     )
-    p.add_argument("--seed", type=seed_type, default=0, help="live surgery: which one (default 0)")
+    p.add_argument(
+        "--seed", type=seed_type, default=None, help="live surgery: which one (default 0)"
+    )
     p.add_argument(
         "--steps",
         type=bounded_int(1, 300),
-        default=6,
+        default=None,
         help="live surgery: retractions planned, 1..300 (default 6)",
     )
     p.add_argument(
@@ -65,7 +67,7 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument(
         "--demo",
         type=bounded_int(0, 10**7),
-        default=0,
+        default=None,
         help="with --scene: index of the demonstration (default 0)",
     )
     p.add_argument("--host", default="127.0.0.1", help="address to serve on (default 127.0.0.1)")
@@ -133,6 +135,31 @@ def _model_loader(args: argparse.Namespace, source, say):
     return default, "default model"
 
 
+def _check_source_options(args: argparse.Namespace) -> None:
+    """Options of the other source are refused, not silently ignored: a recorded scene is not
+    simulated (its scenario is the file's), and a live surgery has no recorded demonstration."""
+    from dkmp.cli import UsageError
+
+    if args.scene is not None:
+        live = [
+            name
+            for name, given in (
+                ("--scenario", args.scenario is not None),
+                ("--seed", args.seed is not None),
+                ("--steps", args.steps is not None),
+                ("--no-realtime", args.no_realtime),
+            )
+            if given
+        ]
+        if live:
+            raise UsageError(
+                f"argument {live[0]}: only for a live surgery, not with --scene (a recorded "
+                "scene's scenario is the file's, and nothing is executed there)"
+            )
+    elif args.demo is not None:
+        raise UsageError("argument --demo: only with --scene")
+
+
 def _interrupt(signum: int, frame: object) -> None:
     raise KeyboardInterrupt
 
@@ -161,12 +188,19 @@ def run_gui(args: argparse.Namespace) -> int:
         proposer = GeometricProposer(
             threshold=DEFAULT_CONFIDENCE_THRESHOLD if threshold is None else threshold
         )
+    _check_source_options(args)
     if args.scene is not None:
         from dkmp._io import require_input
 
-        source = RecordedSource(require_input("--scene", args.scene), args.demo)
+        source = RecordedSource(
+            require_input("--scene", args.scene), 0 if args.demo is None else args.demo
+        )
     else:
-        source = LiveSource(args.scenario, args.seed, args.steps)
+        source = LiveSource(
+            args.scenario or "phantom",
+            0 if args.seed is None else args.seed,
+            6 if args.steps is None else args.steps,
+        )
 
     def say(text: str) -> None:
         print(f"dkmp gui: {text}", file=sys.stderr, flush=True)
