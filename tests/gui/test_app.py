@@ -441,3 +441,28 @@ def test_dkmp_gui_refuses_options_of_the_other_source(argv, message):
     args = parser.parse_args(["gui", "--port", "0", *argv])
     with pytest.raises(UsageError, match=message):
         run_gui(args)
+
+
+def test_a_failing_live_view_is_reported_once_and_the_robot_goes_on(
+    make_app, recorded, gui_policy, monkeypatch
+):
+    """The robot ignores a watcher that raises (dkmp.robot.watched); the page and the log
+    say so, once, instead of the failure being counted silently."""
+    app = make_app(recorded, lambda: gui_policy)
+    assert app.wait_ready(60)
+
+    def gone():
+        raise RuntimeError("the view went away")
+
+    monkeypatch.setattr(app.source, "robot_time", gone, raising=False)  # a live source's
+    watch = app._make_watch()
+    for _ in range(3):
+        with pytest.raises(RuntimeError, match="went away"):
+            watch()
+    assert [e for e in app._errors if "live view" in e] == [
+        "the live view (the retraction goes on): RuntimeError: the view went away"
+    ]
+    events = [e for e in read_log(app.log.path)["events"] if e["kind"] == "error"]
+    assert [e["message"] for e in events] == [
+        "the live view (the retraction goes on): RuntimeError: the view went away"
+    ]

@@ -1039,8 +1039,20 @@ class SurgeonApp:
     def _make_watch(self) -> Callable:
         """The executor's watch: after every control period, in the worker thread."""
         state = {"wall0": None, "robot0": None, "last": 0.0, "path": [], "t": [], "f": []}
+        failed = []
 
         def watch() -> None:
+            # The robot ignores a failing view (dkmp.robot.watched): say so once, on the page
+            # and in the log, instead of counting silently.
+            try:
+                update()
+            except Exception as exc:
+                if not failed:
+                    failed.append(exc)
+                    self._report_error("the live view (the retraction goes on)", exc)
+                raise
+
+        def update() -> None:
             now = time.perf_counter()
             robot_now = self.source.robot_time()
             if state["wall0"] is None:
