@@ -96,3 +96,77 @@ def test_limits_are_configurable(landmarks):
         validate_landmarks(landmarks, LandmarkLimits(min_dissection_line=0.05))
     with pytest.raises(InputError, match="min_dissection_line"):
         LandmarkLimits(min_dissection_line=-1)
+
+
+@pytest.mark.parametrize(
+    "mutate, message",
+    [
+        (lambda a: a.__setitem__((3, 1), np.nan), "landmark 'next' is not finite"),
+        (lambda a: a.__setitem__((0, 0), -np.inf), "landmark 'start' is not finite"),
+        (lambda a: a.__setitem__(2, a[1] + 0.001), "landmarks 'left' and 'right' are 1.73 mm"),
+        (lambda a: a.__setitem__(1, [2.0, 0.0, 0.0]), "landmark 'start' is 0.501 m from the"),
+        (lambda a: a.__setitem__(4, [1e200, 0.0, 0.0]), r"landmark '\w+' is inf m from the"),
+    ],
+)
+def test_single_and_batch_checks_name_the_same_fault(landmarks, mutate, message):
+    """One scene is checked with plain floats, a batch with one product; both then repeat the
+    checks one by one for the message, which names the scene of a batch."""
+    bad = landmarks.copy()
+    mutate(bad)
+    with pytest.raises(InputError, match=f"^landmarks: {message}"):
+        compute_features(bad)
+    batch = np.stack([landmarks, bad, landmarks])
+    with pytest.raises(InputError, match=rf"^landmarks\[1\]: {message}"):
+        compute_features(batch)
+
+
+def test_check_scenes_gives_the_features_and_a_new_grasp_point(landmarks):
+    from dkmp.landmarks import check_scenes
+
+    rng = np.random.default_rng(1)
+    batch = landmarks + rng.normal(0, 0.003, (6, 5, 3))
+    for pts in (landmarks, batch):
+        checked = check_scenes(pts)
+        # Differences of two coordinates: exactly what the subtraction gives.
+        reference = np.stack([pts[..., k, :] - pts[..., 0, :] for k in (1, 2, 3, 4)], axis=-2)
+        np.testing.assert_array_equal(checked.features[..., :4, :], reference)
+        np.testing.assert_array_equal(checked.features, compute_features(pts, limits=None))
+        np.testing.assert_array_equal(checked.grasp, pts[..., 4, :])
+        assert not np.shares_memory(checked.grasp, pts)
+
+
+def test_limits_hold_exactly_where_the_distances_say(landmarks):
+    """The combined comparison of the fast check decides as the distances do (up to rounding
+    at the limit itself), for one scene and for a batch."""
+    rng = np.random.default_rng(2)
+    limits = LandmarkLimits()
+    scenes, expected = [], []
+    for _ in range(200):
+        s = landmarks.copy()
+        direction = rng.normal(size=3)
+        s[2] = s[1] + direction / np.linalg.norm(direction) * rng.uniform(0.0049, 0.0051)
+        s[0] += rng.normal(size=3) * rng.uniform(0.0, 0.2)
+        others = [np.delete(s, k, axis=0).mean(axis=0) for k in range(5)]
+        far = max(np.linalg.norm(s[k] - others[k]) for k in range(5))
+        line = np.linalg.norm(s[2] - s[1])
+        margin = min(abs(line - limits.min_dissection_line), abs(far - limits.max_extent))
+        if margin < 1e-12:
+            continue
+        scenes.append(s)
+        expected.append(line >= limits.min_dissection_line and far <= limits.max_extent)
+    assert 20 < sum(expected) < len(expected) - 20  # both sides of the limits are tried
+    for s, ok in zip(scenes, expected):
+        try:
+            validate_landmarks(s, limits)
+            passed = True
+        except InputError:
+            passed = False
+        assert passed == ok
+        batch = np.stack([landmarks, s])
+        try:
+            validate_landmarks(batch, limits)
+            passed = True
+        except InputError as exc:
+            assert str(exc).startswith("landmarks[1]")
+            passed = False
+        assert passed == ok

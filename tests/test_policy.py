@@ -1,4 +1,5 @@
 import json
+import math
 
 import numpy as np
 import pytest
@@ -6,8 +7,9 @@ import torch
 
 from dkmp.errors import InputError, ModelFileError
 from dkmp.evaluation import evaluate_trajectories
-from dkmp.landmarks import Landmarks
+from dkmp.landmarks import GRASP, LEFT, RIGHT, Landmarks
 from dkmp.policy import DKMPPolicy
+from dkmp.uncertainty import chi3_quantile
 
 
 def test_network_architecture(trained_policy):
@@ -146,6 +148,7 @@ def test_world_frame_is_available(toy_phantom, fast_config, landmarks):
     pred = world.predict(landmarks)
     np.testing.assert_allclose(pred.mean[0], landmarks[4], atol=3e-4)
     assert np.all(pred.origin == 0)
+    _assert_fast_equals_straightforward(world, _scenes(toy_phantom, landmarks))
     with pytest.raises(InputError, match="frame"):
         replace(fast_config, frame="robot")
 
@@ -168,3 +171,107 @@ def test_adapt_fine_tunes_a_copy_towards_the_new_tissue(trained_policy, toy_phan
     np.testing.assert_array_equal(trained_policy.predict_trajectories(test), before)  # unchanged
     assert adapted.training_summary["n_train"] == 10 and "adapted_from" in adapted.training_summary
     assert adapted.x_scaler is trained_policy.x_scaler  # the weights keep their meaning
+
+
+def _scenes(toy_phantom, landmarks) -> np.ndarray:
+    """Held-out scenes, and scenes outside the envelope: far grasp points, a swapped line, a
+    scene moved 1 m (same features), a noisy one."""
+    test = np.stack([d.landmarks for d in toy_phantom.subset("test")])
+    far = test[:3].copy()
+    far[:, GRASP, 2] -= 0.2
+    swapped = test[3:5].copy()
+    swapped[:, [LEFT, RIGHT]] = swapped[:, [RIGHT, LEFT]]
+    noisy = landmarks + np.random.default_rng(3).normal(0, 0.01, (5, 3))
+    return np.concatenate([test, far, swapped, test[:2] + [1.0, -0.5, 0.25], noisy[None]])
+
+
+def _assert_fast_equals_straightforward(policy: DKMPPolicy, scenes: np.ndarray) -> None:
+    """Every field of a prediction, one scene and batched, against the plain computation: Eq. 1,
+    the network with its standardizers, the envelope's score, the conditioned ProMP and the
+    calibrated (and, outside the envelope, widened) endpoint spread."""
+    cfg = policy.config
+    covs = np.stack([cfg.start_std**2 * np.eye(3), cfg.end_std**2 * np.eye(3)])
+    conditioner = policy.promp.conditioner(np.array([0.0, 1.0]), covs)
+    phases = np.linspace(0.0, 1.0, cfg.n_steps)
+    root = math.sqrt(chi3_quantile(policy.calibration.coverage))
+    batch = policy.predict(scenes)
+    assert batch.mean.shape == (len(scenes), cfg.n_steps, 3)
+    inside = []
+    for i, pts in enumerate(scenes):
+        features = Landmarks.from_array(pts).features()
+        x = features.reshape(1, -1)
+        origin = pts[GRASP] if cfg.frame == "grasp" else np.zeros(3)
+        start = pts[GRASP] - origin
+        end = policy.y_scaler.inverse(policy.net(policy.x_scaler.transform(x)))[0]
+        score = float(policy.envelope.scores(x)[0])
+        radius = policy.calibration.quantile * (policy.calibration.offset + score)
+        std = max(cfg.end_std, radius / root)
+        verdict = policy.envelope.judge(x).verdict(0)
+        if not verdict.in_distribution:
+            excess = max(verdict.excess, 1.0 if verdict.failed else 0.0)
+            std += excess * np.linalg.norm(end - start)
+        mean = conditioner(np.stack([start, end])).mean_trajectory(phases) + origin
+        inside.append(verdict.in_distribution)
+        # float32 network: a few roundings of ~6e-8 of the endpoint's size (in the model frame)
+        atol = 2e-6 * max(float(np.abs(end).max()), 0.05)
+
+        one = policy.predict(pts)
+        for pred, k in ((one, ...), (batch, i)):
+            np.testing.assert_array_equal(pred.features[k], features)
+            np.testing.assert_array_equal(pred.origin[k], origin)
+            np.testing.assert_array_equal(pred.start[k], start)
+            np.testing.assert_allclose(pred.endpoint[k], end + origin, rtol=0, atol=atol)
+            np.testing.assert_allclose(pred.mean[k], mean, rtol=0, atol=2 * atol)
+            assert pred.judgement.scores[k] == pytest.approx(score, rel=1e-12)
+            assert np.asarray(pred.endpoint_std)[k] == pytest.approx(std, rel=1e-6, abs=1e-9)
+            assert np.asarray(pred.endpoint_radius)[k] == pytest.approx(radius, rel=1e-12)
+            assert pred.judgement.failed[k if k is not ... else 0].tolist() == [
+                name in verdict.failed
+                for name in ("left_right_swapped", "next_off_line", "grasp_wrong_side")
+            ]
+        assert isinstance(one.endpoint_std, float) and isinstance(one.endpoint_radius, float)
+        assert one.phases is policy.predict(pts, n_steps=cfg.n_steps).phases
+        # One scene and a batch of one take different paths (plain floats, arrays): the same.
+        of_one = policy.predict(pts[None])
+        for name in ("mean", "endpoint", "origin", "start", "endpoint_std", "endpoint_radius"):
+            np.testing.assert_array_equal(np.asarray(getattr(of_one, name))[0], getattr(one, name))
+        np.testing.assert_array_equal(of_one.judgement.scores, one.judgement.scores)
+        # The float32 network rounds a batch and a single scene differently (BLAS kernels).
+        np.testing.assert_allclose(batch.endpoint[i], one.endpoint, rtol=0, atol=atol / 4)
+        np.testing.assert_allclose(batch.mean[i], one.mean, rtol=0, atol=atol / 2)
+    assert any(inside) and not all(inside)  # both kinds of scene were tried
+
+
+def test_fast_prediction_equals_the_straightforward_computation(
+    trained_policy, toy_phantom, landmarks
+):
+    _assert_fast_equals_straightforward(trained_policy, _scenes(toy_phantom, landmarks))
+
+
+@pytest.mark.parametrize("value", [np.nan, np.inf, -np.inf])
+def test_a_prediction_that_is_not_finite_is_refused(trained_policy, landmarks, monkeypatch, value):
+    def broken(x, out=None):
+        out = np.empty((x.shape[0], 3)) if out is None else out
+        out[...] = [0.01, value, 0.02]
+        return out
+
+    monkeypatch.setattr(trained_policy, "_fast_net", broken)
+    for pts in (landmarks, np.stack([landmarks] * 70), landmarks[None]):
+        for n_steps in (None, 20):
+            with pytest.raises(InputError, match="prediction: the network's endpoint or the"):
+                trained_policy.predict(pts, n_steps)
+
+
+def test_a_huge_but_finite_endpoint_gives_its_trajectory(trained_policy, landmarks, monkeypatch):
+    """Beyond the bound that makes testing every point unnecessary, the points are tested: a
+    finite endpoint of 1e200 m is absurd, but the trajectory is finite and returned as before."""
+
+    def huge(x, out=None):
+        out = np.empty((x.shape[0], 3)) if out is None else out
+        out[...] = [1e200, 0.0, 0.0]
+        return out
+
+    monkeypatch.setattr(trained_policy, "_fast_net", huge)
+    for pts in (landmarks, np.stack([landmarks] * 70)):
+        pred = trained_policy.predict(pts)
+        assert np.isfinite(pred.mean).all() and np.abs(pred.mean).max() > 1e199

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
 import pytest
 
+from dkmp.errors import InputError, ModelFileError
 from dkmp.uncertainty import ConformalRegion, chi3_quantile
 
 
@@ -57,3 +59,29 @@ def test_policy_band_is_calibrated(trained_policy, toy_phantom):
     np.testing.assert_allclose(pred.std[:, -1].min(axis=1), pred.endpoint_std, rtol=0.1)
     d = trained_policy.predict(pts[0]).to_dict()
     assert d["endpoint_region_radius"] > 0.001
+
+
+def test_gaussian_std_is_the_radius_over_the_chi3_root():
+    """χ²₃⁻¹(coverage) is derived once per region (not per prediction): the same numbers."""
+    region = ConformalRegion.fit(np.array([0.001, 0.004, 0.002, 0.003]), np.arange(1.0, 5.0))
+    scores = np.array([0.3, 1.0, 4.0])
+    root = math.sqrt(chi3_quantile(region.coverage))
+    np.testing.assert_array_equal(region.gaussian_std(scores), region.radius(scores) / root)
+    assert region.gaussian_std(2.0) == region.radius(2.0) / root
+    other = dataclasses.replace(region, coverage=0.8)
+    assert other.gaussian_std(2.0) == other.radius(2.0) / math.sqrt(chi3_quantile(0.8))
+    with pytest.raises(InputError, match="coverage"):
+        ConformalRegion(1.0, 0.1, 1.0, 10, 0.9)
+
+
+def test_calibration_read_from_a_model_file_is_checked():
+    region = ConformalRegion.fit(np.array([0.001, 0.004, 0.002, 0.003]), np.arange(1.0, 5.0))
+    good = region.to_dict()
+    assert ConformalRegion.from_dict(good, "m") == region
+    for bad in (1.5, 1.0, 0.0, float("nan")):
+        with pytest.raises(ModelFileError, match="m: the endpoint calibration holds invalid"):
+            ConformalRegion.from_dict({**good, "coverage": bad}, "m")
+    with pytest.raises(ModelFileError, match="invalid values"):
+        ConformalRegion.from_dict({**good, "quantile": -1.0}, "m")
+    with pytest.raises(ModelFileError, match="incomplete"):
+        ConformalRegion.from_dict({k: v for k, v in good.items() if k != "offset"}, "m")

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -96,6 +97,15 @@ class LandmarkLimits:
             raise InputError(f"min_dissection_line must be >= 0, got {self.min_dissection_line}")
         if not (self.max_extent > 0 and np.isfinite(self.max_extent)):
             raise InputError(f"max_extent must be > 0, got {self.max_extent}")
+        # Both limits as one comparison on the squared lengths of (line, five offsets from
+        # the centroid), see ``check_scenes``: −line² <= −min², (25/16) offset² <= max².
+        # (x * x, not x**2: an absurd limit gives inf here instead of an OverflowError.)
+        low, high = self.min_dissection_line, self.max_extent
+        bound = np.array([-(low * low)] + [high * high] * 5)
+        bound.setflags(write=False)
+        object.__setattr__(self, "_check_bound", bound)
+        object.__setattr__(self, "_line2_min", low * low)
+        object.__setattr__(self, "_offset2_max", high * high)
 
 
 DEFAULT_LIMITS = LandmarkLimits()
@@ -107,6 +117,27 @@ _FEATURES_AND_OFFSETS = np.vstack([_FEATURE_OPERATOR, np.eye(5) - 0.2])
 _FEATURES_AND_OFFSETS.setflags(write=False)
 _N_FEATURES = _FEATURE_OPERATOR.shape[0]
 
+#: What one product must give for the checks of a valid scene, (14, 5): Eq. 1 (rows 0–6), the
+#: dissection line ``right − left`` (7), the offsets from the centroid (8–12) and the grasp
+#: point itself (13; exact, and a new array rather than a view of the caller's landmarks).
+_CHECKED = np.vstack([_FEATURES_AND_OFFSETS[:7], [[0, -1, 1, 0, 0]], _FEATURES_AND_OFFSETS[7:]])
+_CHECKED = np.vstack([_CHECKED, np.eye(5)[GRASP]])
+_CHECKED.setflags(write=False)
+_LINE_ROW, _GRASP_ROW = 7, 13
+#: The same operator on flattened scenes (N, 15), a scene per row, in two parts: features and
+#: grasp point (15, 7·3 + 3), and line and offsets (15, 6·3).  Every feature is the difference
+#: of two coordinates (coefficients ±1, the others 0), so exactly what ``p_a − p_b`` gives.
+_FLAT = np.kron(_CHECKED, np.eye(3)).T
+_FEATURES_FLAT = np.ascontiguousarray(np.hstack([_FLAT[:, : 3 * _LINE_ROW], _FLAT[:, -3:]]))
+_FEATURES_FLAT.setflags(write=False)
+_LENGTHS_FLAT = np.ascontiguousarray(_FLAT[:, 3 * _LINE_ROW : 3 * _GRASP_ROW])
+_LENGTHS_FLAT.setflags(write=False)
+#: Sums the squared components of the six vectors (18, 6), scaled for one comparison with
+#: ``LandmarkLimits._check_bound``: −line², and (25/16) offset² (the distance of a landmark from
+#: the centroid of the other four is 5/4 of its distance from the centroid of all five).
+_SUM3 = np.kron(np.diag([-1.0] + [25.0 / 16.0] * 5), np.ones((3, 1)))
+_SUM3.setflags(write=False)
+
 
 def _apply(operator: np.ndarray, batch: np.ndarray) -> np.ndarray:
     """``operator`` (R, 5) applied to every scene of ``batch`` (N, 5, 3) → (N, R, 3).
@@ -117,13 +148,28 @@ def _apply(operator: np.ndarray, batch: np.ndarray) -> np.ndarray:
     return (operator @ flat).reshape(-1, n, 3).transpose(1, 0, 2)
 
 
-def _validated_features(
-    points: np.ndarray, limits: LandmarkLimits, what: str
-) -> tuple[np.ndarray, np.ndarray]:
-    """The checks of :func:`validate_landmarks`; returns the landmarks (a float copy) and their
-    Eq. 1 features (same leading shape)."""
+class CheckedScenes(NamedTuple):
+    """Landmarks that passed :func:`validate_landmarks`, with what the checks computed.
+
+    Attributes
+    ----------
+    points : ndarray, shape (5, 3) or (N, 5, 3)
+        The landmarks as float64 (the caller's array itself when it already was one).
+    features : ndarray, shape (7, 3) or (N, 7, 3)
+        Eq. 1 (a view into a new array; for a batch, with rows of 24 numbers).
+    grasp : ndarray, shape (3,) or (N, 3)
+        The grasp point, in a new array (also a view into that one).
+    """
+
+    points: np.ndarray
+    features: np.ndarray
+    grasp: np.ndarray
+
+
+def _as_points(points: object, what: str, copy: bool) -> np.ndarray:
+    """``points`` as a float64 array of shape (5, 3) or (N, 5, 3), or an InputError."""
     try:
-        arr = np.array(points, dtype=float, copy=True)
+        arr = np.array(points, dtype=float, copy=True) if copy else np.asarray(points, float)
     except (TypeError, ValueError) as exc:
         raise InputError(f"{what}: expected numbers of shape (5, 3) or (N, 5, 3): {exc}") from None
     if arr.ndim not in (2, 3) or arr.shape[-2:] != (5, 3):
@@ -131,6 +177,80 @@ def _validated_features(
             f"{what}: expected shape (5, 3) or (N, 5, 3) with landmarks "
             f"{', '.join(LANDMARK_NAMES)}; got shape {arr.shape}"
         )
+    return arr
+
+
+def check_scenes(
+    points: object, limits: LandmarkLimits = DEFAULT_LIMITS, what: str = "landmarks"
+) -> CheckedScenes:
+    """The checks of :func:`validate_landmarks`, returning the features they computed.
+
+    For a batch, one product gives the features, the dissection line, the offsets from the
+    centroid and the grasp point, and a valid batch (nearly every one) costs that product, a
+    test for NaN and inf, and one comparison; one scene is checked with plain floats first.
+    When anything fails, the checks are repeated one by one to name what is wrong.
+
+    Parameters
+    ----------
+    points : array_like, shape (5, 3) or (N, 5, 3)
+    limits : LandmarkLimits
+    what : str
+        Name of the input, used in error messages.
+
+    Returns
+    -------
+    CheckedScenes
+
+    Raises
+    ------
+    InputError
+        As :func:`validate_landmarks`.
+    """
+    arr = _as_points(points, what, copy=False)
+    if arr.ndim == 2:
+        # One scene: fifteen numbers, for which plain floats beat numpy's per-call cost.
+        if not _plausible_one(arr.tolist(), limits):
+            _raise_invalid(arr, limits, what)
+        out = _CHECKED @ arr  # (14, 3)
+        return CheckedScenes(arr, out[:_N_FEATURES], out[_GRASP_ROW])
+    # NaN would fail the comparison below by itself, but inf would first warn in the product.
+    if not np.isfinite(arr).all():
+        _raise_invalid(arr, limits, what)
+    n = arr.shape[0]
+    flat = arr.reshape(n, 15)
+    vectors = flat @ _LENGTHS_FLAT  # (N, 18): line, offsets
+    # line² >= min² and every (25/16) offset² <= max², as one comparison (False for NaN).
+    # Absurd coordinates (1e200 m) overflow to inf, which fails it too: no warning for that.
+    with np.errstate(over="ignore", invalid="ignore"):
+        lengths2 = np.square(vectors, out=vectors) @ _SUM3
+    if not (lengths2 <= limits._check_bound).all():
+        _raise_invalid(arr, limits, what)
+    out = flat @ _FEATURES_FLAT  # (N, 24): features, grasp point
+    feats = out[:, : 3 * _N_FEATURES].reshape(n, _N_FEATURES, 3)
+    return CheckedScenes(arr, feats, out[:, 3 * _N_FEATURES :])
+
+
+def _plausible_one(rows: list[list[float]], limits: LandmarkLimits) -> bool:
+    """The limits of :func:`validate_landmarks` for one scene given as five [x, y, z] lists:
+    True when all hold (False for NaN or inf, which no comparison passes)."""
+    (sx, sy, sz), (lx, ly, lz), (rx, ry, rz), (nx, ny, nz), (gx, gy, gz) = rows
+    dx, dy, dz = rx - lx, ry - ly, rz - lz
+    if not dx * dx + dy * dy + dz * dz >= limits._line2_min:
+        return False
+    cx = 0.2 * (sx + lx + rx + nx + gx)
+    cy = 0.2 * (sy + ly + ry + ny + gy)
+    cz = 0.2 * (sz + lz + rz + nz + gz)
+    high = limits._offset2_max
+    for x, y, z in rows:
+        x, y, z = x - cx, y - cy, z - cz
+        if not (x * x + y * y + z * z) * (25.0 / 16.0) <= high:
+            return False
+    return True
+
+
+def _raise_invalid(arr: np.ndarray, limits: LandmarkLimits, what: str) -> None:
+    """The checks one by one, raising the InputError of the first that fails (returns only
+    for a scene the combined comparison failed by a rounding difference at a limit)."""
     batched = arr.ndim == 3
 
     def where(i: int) -> str:
@@ -164,7 +284,6 @@ def _validated_features(
             f"other landmarks; expected at most {limits.max_extent:.3f} m (outside the workspace, "
             "a mis-click?)"
         )
-    return arr, (feats if batched else feats[0])
 
 
 def validate_landmarks(
@@ -192,7 +311,9 @@ def validate_landmarks(
         Wrong shape, NaN/inf, a degenerate dissection line, or a landmark outside the workspace;
         the message names the landmark (and the sample index for batches).
     """
-    return _validated_features(points, limits, what)[0]
+    arr = _as_points(points, what, copy=True)
+    check_scenes(arr, limits, what)
+    return arr
 
 
 def compute_features(
@@ -214,7 +335,7 @@ def compute_features(
         Rows f1..f7 as named in :data:`FEATURE_NAMES`.
     """
     if limits is not None:
-        return _validated_features(points, limits, "landmarks")[1]
+        return check_scenes(points, limits).features
     arr = np.asarray(points, dtype=float)
     return _apply(_FEATURE_OPERATOR, arr) if arr.ndim == 3 else _FEATURE_OPERATOR @ arr
 

@@ -295,15 +295,19 @@ class SceneEnvelope:
 
     def judge(self, features: np.ndarray) -> Judgement:
         """Scores and plausibility checks of features (N, 21) of N scenes."""
-        out = np.asarray(features, float).reshape(-1, 21) @ self._proj - self._shift
+        out = np.asarray(features, float).reshape(-1, 21) @ self._proj
         if out.shape[0] == 1:  # one scene: plain floats are several times faster than numpy
-            row = out[0].tolist()
+            row = (out[0] - self._shift).tolist()
             score = math.hypot(*row[:21])
             failed = self._checks(row[21], row[22:])
             inside = score <= self.threshold and not any(failed)
             return Judgement(np.array([score]), self.threshold, np.array([failed]), inside)
-        scores = np.sqrt(np.einsum("nk,nk->n", out[:, :21], out[:, :21]))
-        failed = np.stack(self._checks(out[:, 21], list(out[:, 22:].T)), axis=1)
+        whitened = out[:, :21]
+        whitened -= self._shift[:21]  # in place: the rest of the shift is zero
+        scores = np.sqrt(np.einsum("nk,nk->n", whitened, whitened))
+        # The checks take a dozen passes over the batch: over rows, not strided columns.
+        geometry = np.ascontiguousarray(out[:, 21:].T)  # (13, N)
+        failed = np.stack(self._checks(geometry[0], geometry[1:]), axis=1)
         inside = bool((scores <= self.threshold).all() and not failed.any())
         return Judgement(scores, self.threshold, failed, inside)
 

@@ -9,6 +9,7 @@ predicted endpoint at phase 1, and returns the mean trajectory with its covarian
 from __future__ import annotations
 
 import json
+import math
 import os
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
@@ -26,7 +27,14 @@ from dkmp.endpoint import (
     TrainingHistory,
 )
 from dkmp.errors import DkmpError, InputError, ModelFileError
-from dkmp.landmarks import FEATURE_NAMES, GRASP, LANDMARK_NAMES, Landmarks, compute_features
+from dkmp.landmarks import (
+    FEATURE_NAMES,
+    GRASP,
+    LANDMARK_NAMES,
+    Landmarks,
+    check_scenes,
+    compute_features,
+)
 from dkmp.ood import EnvelopeConfig, Judgement, SceneEnvelope, Verdict
 from dkmp.persist import load_model_dir, require_arrays, save_model_dir
 from dkmp.promp import ProMP, ProMPConditioner, WeightDistribution
@@ -35,10 +43,6 @@ from dkmp.uncertainty import ConformalRegion
 if TYPE_CHECKING:  # prediction needs numpy only: no h5py (data) and no torch at import
     from dkmp.data import Demonstration
     from dkmp.endpoint_torch import EndpointNet
-
-#: The constant input of the affine trajectory map for one scene (see ``_prepare``).
-_ONE = np.ones((1, 1))
-_ONE.setflags(write=False)
 
 #: Phases of the two conditions of a prediction: the grasp point (start) and the endpoint.
 _ENDS = np.array([0.0, 1.0])
@@ -500,6 +504,13 @@ class DKMPPolicy:
         else:
             grasp_gain = gain[:3]
         self._mean_map = np.vstack([gain[3:], grasp_gain, offset])
+        self._mean_map.setflags(write=False)
+        # A finite mean needs no test of its T·3 numbers per scene: |mean_j| <= |u|₂ c with
+        # c = max_j Σ_k |M_kj|, so |u|₂² <= (1e300 / c)² for the inputs u = [e, g, 1] bounds
+        # every point far below the largest float (NaN and inf fail the comparison).  A map
+        # that is not finite itself gets a bound nothing passes: every mean is then tested.
+        c = float(np.abs(self._mean_map).sum(axis=0).max())
+        self._finite_inputs = min(1e300 / c, 1e150) ** 2 if math.isfinite(c) and c > 0 else -1.0
         self._fast_net = _FoldedNetwork.build(self.net, self.x_scaler, self.y_scaler)
 
     def predict_endpoint(self, landmarks: Landmarks | np.ndarray) -> np.ndarray:
@@ -542,16 +553,22 @@ class DKMPPolicy:
             Invalid landmarks (named), or a prediction that is not finite.
         """
         self._check_fitted()
-        pts = _landmark_array(landmarks)
-        feats = compute_features(pts)
+        scenes = check_scenes(_landmark_array(landmarks))
         if n_steps is not None:
             n_steps = check_int("n_steps", n_steps, 2, MAX_STEPS)
-        single = pts.ndim == 2
-        flat_pts = pts.reshape(-1, 5, 3)
-        grasp = flat_pts[:, GRASP]
-        x = feats.reshape(-1, 21)
-        end = self._fast_net(x)  # (N, 3), model frame
+        default_steps = n_steps is None or n_steps == self.config.n_steps
+        single = scenes.points.ndim == 2
+        x = scenes.features.reshape(-1, 21)  # a view, rows of the check's product
+        grasp = scenes.grasp.reshape(-1, 3)  # a new array, not the caller's landmarks
+        # u = [e, g, 1] per scene, the input of the affine mean map (``_prepare``): the network
+        # writes the endpoint e (model frame) straight into its first three columns.
+        inputs = np.empty((x.shape[0], 7))
+        end = self._fast_net(x, out=inputs[:, :3])
+        inputs[:, 3:6] = grasp
+        inputs[:, 6] = 1.0
         judgement = self.envelope.judge(x)
+        if single and default_steps and judgement.all_inside:
+            return self._predict_one(scenes.features, inputs, judgement)
         origin = grasp if self.config.frame == "grasp" else np.zeros_like(grasp)
         start = grasp - origin
         calibrated = np.maximum(
@@ -563,21 +580,15 @@ class DKMPPolicy:
             excess = np.maximum(judgement.excess, judgement.failed.any(axis=1).astype(float))
             reach = np.linalg.norm(end - start, axis=1)
             end_std = calibrated + np.where(judgement.in_distribution, 0.0, excess * reach)
-        if n_steps is None or n_steps == self.config.n_steps:
+        if default_steps:
             z = self._default_phases
-            ones = _ONE if single else np.ones((end.shape[0], 1))
-            mean = np.concatenate([end, grasp, ones], axis=1) @ self._mean_map
-            mean = mean.reshape(-1, z.size, 3)
+            mean = self._affine_mean(inputs).reshape(-1, z.size, 3)
         else:
             z = np.linspace(0.0, 1.0, n_steps)
+            self._check_finite(end)  # before the conditioning refuses it with its own words
             mean = self._conditioner(np.stack([start, end], axis=1)).mean_trajectory(z)
             mean += origin[:, None, :]
-        # The mean is affine in the endpoint: a NaN or inf there shows in every point of it.
-        if not np.isfinite(mean).all():
-            raise InputError(
-                "prediction: the network's endpoint or the trajectory is not finite for these "
-                "landmarks (values far outside anything the model was trained on?)"
-            )
+            self._check_finite(mean)
         endpoint = end + origin
         if single:
             mean, endpoint, origin, start = mean[0], endpoint[0], origin[0], start[0]
@@ -585,7 +596,7 @@ class DKMPPolicy:
             phases=z,
             mean=mean,
             endpoint=endpoint,
-            features=feats,
+            features=scenes.features,
             origin=origin,
             start=start,
             judgement=judgement,
@@ -598,6 +609,82 @@ class DKMPPolicy:
             conditioner=self._conditioner,
             conditioned_end_std=self.config.end_std,
         )
+
+    def _predict_one(
+        self, features: np.ndarray, inputs: np.ndarray, judgement: Judgement
+    ) -> Prediction:
+        """:meth:`predict` for one scene inside the envelope at the default phases: the same
+        numbers, with plain floats where numpy's per-call cost would dominate.
+
+        Parameters
+        ----------
+        features : ndarray, shape (7, 3)
+        inputs : ndarray, shape (1, 7)
+            ``[e, g, 1]`` with the endpoint ``e`` in the model frame and the grasp point ``g``.
+        judgement : Judgement
+            Of the scene, inside the envelope.
+        """
+        score = judgement.scores.item()
+        calibration = self.calibration
+        end_std = self.config.end_std
+        gaussian = calibration.gaussian_std(score)
+        if not gaussian <= end_std:  # np.maximum: the larger, NaN if either is
+            end_std = gaussian
+        mean = self._affine_mean(inputs).reshape(-1, 3)
+        u = inputs[0]
+        end, grasp = u[:3], u[3:6]
+        if self.config.frame == "grasp":  # grasp − grasp: zero
+            origin, start, endpoint = grasp, np.zeros(3), end + grasp
+        else:
+            origin = np.zeros(3)
+            start, endpoint = grasp - origin, end + origin
+        return Prediction(
+            phases=self._default_phases,
+            mean=mean,
+            endpoint=endpoint,
+            features=features,
+            origin=origin,
+            start=start,
+            judgement=judgement,
+            endpoint_std=end_std,
+            endpoint_radius=calibration.radius(score),
+            conditioner=self._conditioner,
+            conditioned_end_std=self.config.end_std,
+        )
+
+    def _affine_mean(self, inputs: np.ndarray) -> np.ndarray:
+        """Mean trajectories at the default phases for inputs ``[e, g, 1]`` (N, 7) → (N, T·3),
+        tested to be finite.
+
+        A product with only seven terms per number is bound by memory: BLAS first zeroes the
+        output, then adds into it, so a batch goes in blocks of :data:`_MEAN_CHUNK` scenes
+        whose output stays in the cache between the two passes."""
+        # Inputs within the bound of ``_prepare`` give a finite mean; others are tested, a
+        # NaN or inf endpoint before the product (which would warn about it first).
+        unbounded = not np.vdot(inputs, inputs) <= self._finite_inputs
+        if unbounded:
+            self._check_finite(inputs)
+        n = inputs.shape[0]
+        if n <= _MEAN_CHUNK:
+            mean = inputs @ self._mean_map
+        else:
+            mean = np.empty((n, self._mean_map.shape[1]))
+            for i in range(0, n, _MEAN_CHUNK):
+                block = slice(i, i + _MEAN_CHUNK)
+                np.matmul(inputs[block], self._mean_map, out=mean[block])
+        if unbounded:
+            self._check_finite(mean)
+        return mean
+
+    @staticmethod
+    def _check_finite(values: np.ndarray) -> None:
+        """Raise the InputError of a prediction that is not finite (endpoints or means)."""
+        # The mean is affine in the endpoint: a NaN or inf there shows in every point of it.
+        if not np.isfinite(values).all():
+            raise InputError(
+                "prediction: the network's endpoint or the trajectory is not finite for these "
+                "landmarks (values far outside anything the model was trained on?)"
+            )
 
     def explain(self, landmarks: Landmarks | np.ndarray) -> Attribution:
         """Why the network predicts this endpoint: exact integrated gradients of each feature
@@ -729,7 +816,8 @@ class DKMPPolicy:
         curve = os.path.join(directory, "training_curve.json")
         if os.path.isfile(curve):
             try:
-                policy.history = TrainingHistory(**json.loads(open(curve).read()))
+                with open(curve) as f:
+                    policy.history = TrainingHistory(**json.loads(f.read()))
             except (json.JSONDecodeError, TypeError, UnicodeDecodeError):
                 policy.history = None
         return policy
@@ -766,12 +854,23 @@ class _FoldedNetwork:
       and each layer's bias becomes the row of weights from that unit.  After the skip
       connection the constant unit holds 2, so the head's bias row is halved (exact in binary).
 
-    For one scene this halves the number of numpy operations, which are most of its cost.
+    For one scene this halves the number of numpy operations, which are most of its cost.  A
+    batch is bound by the products instead (``N × 129 × 128`` multiply-adds per layer): it goes
+    through in blocks of :data:`_CHUNK` rows, each layer writing its 128 units into the first
+    columns of a buffer whose last column holds the constant (the product to a width of 128,
+    a multiple of the kernel's, runs ~5 % faster than to 129), and the buffers are reused
+    from block to block and layer to layer so the activations stay in the cache.
     """
 
     layers: tuple[np.ndarray, ...]  # (n_inputs + 1, width + 1), then (width + 1, width + 1)
     head: np.ndarray  # (width + 1, n_outputs)
     skip_after: int  # index of the layer whose output the skip connection adds
+
+    def __post_init__(self) -> None:
+        # The same weights without the constant unit's column, as views, for the batches.
+        object.__setattr__(self, "_narrow", tuple(w[:, :-1] for w in self.layers))
+        object.__setattr__(self, "_block1", self.layers[: self.skip_after + 1])
+        object.__setattr__(self, "_block2", self.layers[self.skip_after + 1 :])
 
     @classmethod
     def build(
@@ -785,38 +884,81 @@ class _FoldedNetwork:
         for w, b in zip(weights, biases):
             aug = np.zeros((w.shape[0] + 1, w.shape[1] + 1))
             aug[:-1, :-1], aug[-1, :-1], aug[-1, -1] = w, b, 1.0
-            layers.append(aug.astype(np.float32))
+            aug = aug.astype(np.float32)
+            aug.setflags(write=False)
+            layers.append(aug)
         y_std = np.asarray(y_scaler.std, dtype=np.float64)
         head = np.vstack(
             [
                 net.weights_t[-1].astype(np.float64) * y_std,
                 0.5 * (net.biases[-1].astype(np.float64) * y_std + np.asarray(y_scaler.mean)),
             ]
-        )
-        return cls(tuple(layers), head.astype(np.float32), net.config.layers_per_block - 1)
+        ).astype(np.float32)
+        head.setflags(write=False)
+        return cls(tuple(layers), head, net.config.layers_per_block - 1)
 
-    def __call__(self, x: np.ndarray) -> np.ndarray:
+    def __call__(self, x: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """Features (N, n_inputs) → endpoints in the model frame (N, n_outputs), float64.
 
-        Large batches go through in chunks of :data:`_CHUNK` rows, so that the activations stay
-        in the processor's cache from layer to layer."""
+        Parameters
+        ----------
+        x : ndarray, shape (N, n_inputs)
+        out : ndarray, shape (N, n_outputs), float64, optional
+            Where to write the endpoints (may be a view with rows of any stride).
+
+        Returns
+        -------
+        ndarray, shape (N, n_outputs)
+            ``out`` when given.
+        """
         n = x.shape[0]
+        if out is None:
+            out = np.empty((n, self.head.shape[1]))
+        if n == 1:
+            out[0] = self._one(x[0])
+            return out
         x_aug = np.empty((n, x.shape[1] + 1), dtype=np.float32)
         x_aug[:, :-1] = x
         x_aug[:, -1] = 1.0
-        if n <= _CHUNK:
-            return self._forward(x_aug)
-        return np.concatenate([self._forward(x_aug[i : i + _CHUNK]) for i in range(0, n, _CHUNK)])
+        rows = max(1, min(n, _CHUNK))
+        # Three buffers (C, width + 1) with the constant in the last column: two take turns
+        # as input and output, the third keeps the skip connection's block output.
+        width = self.head.shape[0]
+        buffers = np.empty((3, rows, width), dtype=np.float32)
+        buffers[:, :, -1] = 1.0
+        turns, skip = (buffers[0], buffers[1]), buffers[2]
+        for i in range(0, n, rows):
+            h = x_aug[i : i + rows]
+            m = h.shape[0]
+            for k, w in enumerate(self._narrow):
+                o = skip[:m] if k == self.skip_after else turns[k % 2][:m]
+                np.matmul(h, w, out=o[:, :-1])
+                np.maximum(o, _ZERO, out=o)
+                h = o
+            h += skip[:m]  # the constant unit now holds 2, as the head expects
+            out[i : i + m] = h @ self.head
+            h[:, -1] = 1.0  # that buffer's constant, for the next block
+        return out
 
-    def _forward(self, h: np.ndarray) -> np.ndarray:
-        for i, w in enumerate(self.layers):
-            h = h @ w
-            np.maximum(h, 0.0, out=h)
-            if i == self.skip_after:
-                skip = h
+    def _one(self, x: np.ndarray) -> np.ndarray:
+        """One scene, features (n_inputs,) → (n_outputs,) float32: vectors, fewest calls."""
+        h = np.empty(x.shape[0] + 1, dtype=np.float32)
+        h[:-1] = x
+        h[-1] = 1.0
+        for w in self._block1:
+            h = np.dot(h, w)
+            np.maximum(h, _ZERO, out=h)
+        skip = h
+        for w in self._block2:
+            h = np.dot(h, w)
+            np.maximum(h, _ZERO, out=h)
         h += skip  # ``skip`` is never written to again: h is a fresh array after the block
-        return (h @ self.head).astype(np.float64)
+        return np.dot(h, self.head)
 
 
 #: Rows of a batch pushed through the network at once (see ``_FoldedNetwork.__call__``).
-_CHUNK = 512
+_CHUNK = 256
+#: Scenes per block of the mean map's product (see ``DKMPPolicy._affine_mean``).
+_MEAN_CHUNK = 64
+#: ReLU's bound as a float32 scalar (numpy converts a Python float on every call).
+_ZERO = np.float32(0.0)

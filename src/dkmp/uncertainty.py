@@ -68,6 +68,14 @@ class ConformalRegion:
     n_calibration: int
     guaranteed_coverage: float
 
+    def __post_init__(self) -> None:
+        # ``χ²₃⁻¹(coverage)`` depends on the coverage alone and its bisection takes tens of
+        # microseconds, as long as the rest of a prediction: derived once here (a frozen
+        # instance cannot change its coverage; ``dataclasses.replace`` runs this again).
+        if not 0.0 < self.coverage < 1.0:
+            raise InputError(f"coverage: expected a fraction in (0, 1), got {self.coverage!r}")
+        object.__setattr__(self, "_gaussian_root", math.sqrt(chi3_quantile(self.coverage)))
+
     @classmethod
     def fit(cls, errors: np.ndarray, scores: np.ndarray, coverage: float = 0.9) -> ConformalRegion:
         """Calibrate on validation endpoint errors (N,) (metres) and their envelope scores."""
@@ -91,7 +99,7 @@ class ConformalRegion:
 
     def gaussian_std(self, scores: np.ndarray | float) -> np.ndarray | float:
         """The per-axis std (m) of the isotropic Gaussian with the same ``coverage`` radius."""
-        return self.radius(scores) / math.sqrt(chi3_quantile(self.coverage))
+        return self.radius(scores) / self._gaussian_root
 
     def to_dict(self) -> dict:
         return {
@@ -106,7 +114,7 @@ class ConformalRegion:
     @classmethod
     def from_dict(cls, d: object, where: str) -> ConformalRegion:
         try:
-            out = cls(
+            values = (
                 float(d["coverage"]),
                 float(d["quantile"]),
                 float(d["offset"]),
@@ -117,7 +125,7 @@ class ConformalRegion:
             raise ModelFileError(
                 f"{where}: the endpoint calibration is incomplete ({exc})"
             ) from None
-        values = (out.coverage, out.quantile, out.offset)
-        if not all(math.isfinite(v) and v > 0 for v in values) or out.coverage >= 1:
+        # Checked before constructing, which rejects a coverage outside (0, 1) on its own.
+        if not all(math.isfinite(v) and v > 0 for v in values[:3]) or values[0] >= 1:
             raise ModelFileError(f"{where}: the endpoint calibration holds invalid values")
-        return out
+        return cls(*values)
