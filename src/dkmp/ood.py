@@ -302,9 +302,8 @@ class SceneEnvelope:
             failed = self._checks(row[21], row[22:])
             inside = score <= self.threshold and not any(failed)
             return Judgement(np.array([score]), self.threshold, np.array([failed]), inside)
-        whitened = out[:, :21]
-        whitened -= self._shift[:21]  # in place: the rest of the shift is zero
-        scores = np.sqrt(np.einsum("nk,nk->n", whitened, whitened))
+        out -= self._shift  # in place, whole rows (a strided part would be slower)
+        scores = np.sqrt(np.einsum("nk,nk->n", out[:, :21], out[:, :21]))
         # The checks take a dozen passes over the batch: over rows, not strided columns.
         geometry = np.ascontiguousarray(out[:, 21:].T)  # (13, N)
         failed = np.stack(self._checks(geometry[0], geometry[1:]), axis=1)

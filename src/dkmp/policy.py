@@ -560,13 +560,13 @@ class DKMPPolicy:
         single = scenes.points.ndim == 2
         x = scenes.features.reshape(-1, 21)  # a view, rows of the check's product
         grasp = scenes.grasp.reshape(-1, 3)  # a new array, not the caller's landmarks
+        judgement = self.envelope.judge(x)
         # u = [e, g, 1] per scene, the input of the affine mean map (``_prepare``): the network
         # writes the endpoint e (model frame) straight into its first three columns.
         inputs = np.empty((x.shape[0], 7))
         end = self._fast_net(x, out=inputs[:, :3])
         inputs[:, 3:6] = grasp
         inputs[:, 6] = 1.0
-        judgement = self.envelope.judge(x)
         if single and default_steps and judgement.all_inside:
             return self._predict_one(scenes.features, inputs, judgement)
         origin = grasp if self.config.frame == "grasp" else np.zeros_like(grasp)
@@ -871,6 +871,11 @@ class _FoldedNetwork:
         object.__setattr__(self, "_narrow", tuple(w[:, :-1] for w in self.layers))
         object.__setattr__(self, "_block1", self.layers[: self.skip_after + 1])
         object.__setattr__(self, "_block2", self.layers[self.skip_after + 1 :])
+        # ReLU's bound for one scene as an array: numpy's maximum of two arrays is about
+        # twice as fast as against a scalar (only ever read).
+        zeros = np.zeros(self.head.shape[0], dtype=np.float32)
+        zeros.setflags(write=False)
+        object.__setattr__(self, "_zeros", zeros)
 
     @classmethod
     def build(
@@ -922,18 +927,21 @@ class _FoldedNetwork:
         x_aug[:, -1] = 1.0
         rows = max(1, min(n, _CHUNK))
         # Three buffers (C, width + 1) with the constant in the last column: two take turns
-        # as input and output, the third keeps the skip connection's block output.
+        # as input and output, the third keeps the skip connection's block output.  A fourth
+        # holds zeros: numpy's maximum of two arrays runs about twice as fast as against a
+        # scalar, and the ReLUs are a tenth of a batch's time.
         width = self.head.shape[0]
-        buffers = np.empty((3, rows, width), dtype=np.float32)
-        buffers[:, :, -1] = 1.0
-        turns, skip = (buffers[0], buffers[1]), buffers[2]
+        buffers = np.empty((4, rows, width), dtype=np.float32)
+        buffers[:3, :, -1] = 1.0
+        buffers[3] = 0.0
+        turns, skip, zeros = (buffers[0], buffers[1]), buffers[2], buffers[3]
         for i in range(0, n, rows):
             h = x_aug[i : i + rows]
             m = h.shape[0]
             for k, w in enumerate(self._narrow):
                 o = skip[:m] if k == self.skip_after else turns[k % 2][:m]
                 np.matmul(h, w, out=o[:, :-1])
-                np.maximum(o, _ZERO, out=o)
+                np.maximum(o, zeros[:m], out=o)
                 h = o
             h += skip[:m]  # the constant unit now holds 2, as the head expects
             out[i : i + m] = h @ self.head
@@ -945,20 +953,19 @@ class _FoldedNetwork:
         h = np.empty(x.shape[0] + 1, dtype=np.float32)
         h[:-1] = x
         h[-1] = 1.0
+        zeros = self._zeros
         for w in self._block1:
             h = np.dot(h, w)
-            np.maximum(h, _ZERO, out=h)
+            np.maximum(h, zeros, out=h)
         skip = h
         for w in self._block2:
             h = np.dot(h, w)
-            np.maximum(h, _ZERO, out=h)
+            np.maximum(h, zeros, out=h)
         h += skip  # ``skip`` is never written to again: h is a fresh array after the block
         return np.dot(h, self.head)
 
 
 #: Rows of a batch pushed through the network at once (see ``_FoldedNetwork.__call__``).
-_CHUNK = 256
+_CHUNK = 512
 #: Scenes per block of the mean map's product (see ``DKMPPolicy._affine_mean``).
 _MEAN_CHUNK = 64
-#: ReLU's bound as a float32 scalar (numpy converts a Python float on every call).
-_ZERO = np.float32(0.0)
