@@ -127,6 +127,11 @@ def test_untrained_and_bad_landmarks(trained_policy):
         DKMPPolicy().predict(np.zeros((5, 3)))
     with pytest.raises(InputError, match="'left' and 'right'"):
         trained_policy.predict(np.zeros((5, 3)))
+    for call in (trained_policy.predict, trained_policy.predict_endpoint):
+        with pytest.raises(InputError, match="landmarks: expected numbers of shape"):
+            call([["a", "b", "c"]] * 5)
+        with pytest.raises(InputError, match=r"landmarks: expected shape .* got shape \(2, 4, 3\)"):
+            call(np.zeros((2, 4, 3)))
 
 
 def test_prediction_moves_with_the_scene(trained_policy, landmarks):

@@ -301,11 +301,17 @@ class Prediction:
 
 
 def _landmark_array(landmarks: Landmarks | np.ndarray | Sequence) -> np.ndarray:
+    """Landmarks as a float array (shape checked later); InputError if they are not numbers."""
     if isinstance(landmarks, Landmarks):
         return landmarks.as_array()
     if isinstance(landmarks, Sequence) and landmarks and isinstance(landmarks[0], Landmarks):
         return np.stack([lm.as_array() for lm in landmarks])
-    return np.asarray(landmarks, dtype=float)
+    try:
+        return np.asarray(landmarks, dtype=float)
+    except (TypeError, ValueError) as exc:  # the message of dkmp.landmarks.validate_landmarks
+        raise InputError(
+            f"landmarks: expected numbers of shape (5, 3) or (N, 5, 3): {exc}"
+        ) from None
 
 
 class DKMPPolicy:
