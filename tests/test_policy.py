@@ -253,14 +253,24 @@ def test_fast_prediction_equals_the_straightforward_computation(
     _assert_fast_equals_straightforward(trained_policy, _scenes(toy_phantom, landmarks))
 
 
-@pytest.mark.parametrize("value", [np.nan, np.inf, -np.inf])
-def test_a_prediction_that_is_not_finite_is_refused(trained_policy, landmarks, monkeypatch, value):
-    def broken(x, out=None):
+class _ConstantNetwork:
+    """Stands in for the policy's folded network: every endpoint is ``value`` (model frame)."""
+
+    def __init__(self, value: list[float]) -> None:
+        self.value = np.array(value)
+
+    def __call__(self, x: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         out = np.empty((x.shape[0], 3)) if out is None else out
-        out[...] = [0.01, value, 0.02]
+        out[...] = self.value
         return out
 
-    monkeypatch.setattr(trained_policy, "_fast_net", broken)
+    def one(self, x: np.ndarray) -> np.ndarray:
+        return self.value.copy()
+
+
+@pytest.mark.parametrize("value", [np.nan, np.inf, -np.inf])
+def test_a_prediction_that_is_not_finite_is_refused(trained_policy, landmarks, monkeypatch, value):
+    monkeypatch.setattr(trained_policy, "_fast_net", _ConstantNetwork([0.01, value, 0.02]))
     for pts in (landmarks, np.stack([landmarks] * 70), landmarks[None]):
         for n_steps in (None, 20):
             with pytest.raises(InputError, match="prediction: the network's endpoint or the"):
@@ -271,12 +281,7 @@ def test_a_huge_but_finite_endpoint_gives_its_trajectory(trained_policy, landmar
     """Beyond the bound that makes testing every point unnecessary, the points are tested: a
     finite endpoint of 1e200 m is absurd, but the trajectory is finite and returned as before."""
 
-    def huge(x, out=None):
-        out = np.empty((x.shape[0], 3)) if out is None else out
-        out[...] = [1e200, 0.0, 0.0]
-        return out
-
-    monkeypatch.setattr(trained_policy, "_fast_net", huge)
+    monkeypatch.setattr(trained_policy, "_fast_net", _ConstantNetwork([1e200, 0.0, 0.0]))
     for pts in (landmarks, np.stack([landmarks] * 70)):
         pred = trained_policy.predict(pts)
         assert np.isfinite(pred.mean).all() and np.abs(pred.mean).max() > 1e199

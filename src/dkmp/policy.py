@@ -44,6 +44,10 @@ if TYPE_CHECKING:  # prediction needs numpy only: no h5py (data) and no torch at
     from dkmp.data import Demonstration
     from dkmp.endpoint_torch import EndpointNet
 
+#: The constant input of the affine trajectory map for one scene (see ``_prepare``).
+_ONE = np.ones(1)
+_ONE.setflags(write=False)
+
 #: Phases of the two conditions of a prediction: the grasp point (start) and the endpoint.
 _ENDS = np.array([0.0, 1.0])
 _ENDS.setflags(write=False)
@@ -567,14 +571,14 @@ class DKMPPolicy:
         x = scenes.features.reshape(-1, 21)  # a view, rows of the check's product
         grasp = scenes.grasp.reshape(-1, 3)  # a new array, not the caller's landmarks
         judgement = self.envelope.judge(x)
+        if single and default_steps and judgement.all_inside:
+            return self._predict_one(scenes.features, scenes.grasp, judgement)
         # u = [e, g, 1] per scene, the input of the affine mean map (``_prepare``): the network
         # writes the endpoint e (model frame) straight into its first three columns.
         inputs = np.empty((x.shape[0], 7))
         end = self._fast_net(x, out=inputs[:, :3])
         inputs[:, 3:6] = grasp
         inputs[:, 6] = 1.0
-        if single and default_steps and judgement.all_inside:
-            return self._predict_one(scenes.features, inputs, judgement)
         origin = grasp if self.config.frame == "grasp" else np.zeros_like(grasp)
         start = grasp - origin
         calibrated = np.maximum(
@@ -617,28 +621,30 @@ class DKMPPolicy:
         )
 
     def _predict_one(
-        self, features: np.ndarray, inputs: np.ndarray, judgement: Judgement
+        self, features: np.ndarray, grasp: np.ndarray, judgement: Judgement
     ) -> Prediction:
         """:meth:`predict` for one scene inside the envelope at the default phases: the same
-        numbers, with plain floats where numpy's per-call cost would dominate.
+        numbers, with fewer numpy calls and plain floats where numpy's per-call cost would
+        dominate.
 
         Parameters
         ----------
         features : ndarray, shape (7, 3)
-        inputs : ndarray, shape (1, 7)
-            ``[e, g, 1]`` with the endpoint ``e`` in the model frame and the grasp point ``g``.
+        grasp : ndarray, shape (3,)
         judgement : Judgement
             Of the scene, inside the envelope.
         """
+        # u = [e, g, 1], the input of the affine mean map, with the network's float32 endpoint
+        # (model frame) widened exactly to float64.
+        u = np.concatenate((self._fast_net.one(features.reshape(-1)), grasp, _ONE))
+        mean = self._affine_mean(u[None]).reshape(-1, 3)
+        end, grasp = u[:3], u[3:6]
         score = judgement.scores.item()
         calibration = self.calibration
         end_std = self.config.end_std
         gaussian = calibration.gaussian_std(score)
         if not gaussian <= end_std:  # np.maximum: the larger, NaN if either is
             end_std = gaussian
-        mean = self._affine_mean(inputs).reshape(-1, 3)
-        u = inputs[0]
-        end, grasp = u[:3], u[3:6]
         if self.config.frame == "grasp":  # grasp − grasp: zero
             origin, start, endpoint = grasp, np.zeros(3), end + grasp
         else:
@@ -926,7 +932,7 @@ class _FoldedNetwork:
         if out is None:
             out = np.empty((n, self.head.shape[1]))
         if n == 1:
-            out[0] = self._one(x[0])
+            out[0] = self.one(x[0])
             return out
         x_aug = np.empty((n, x.shape[1] + 1), dtype=np.float32)
         x_aug[:, :-1] = x
@@ -954,7 +960,7 @@ class _FoldedNetwork:
             h[:, -1] = 1.0  # that buffer's constant, for the next block
         return out
 
-    def _one(self, x: np.ndarray) -> np.ndarray:
+    def one(self, x: np.ndarray) -> np.ndarray:
         """One scene, features (n_inputs,) → (n_outputs,) float32: vectors, fewest calls."""
         h = np.empty(x.shape[0] + 1, dtype=np.float32)
         h[:-1] = x
