@@ -579,8 +579,11 @@ class DKMPPolicy:
         end = self._fast_net(x, out=inputs[:, :3])
         inputs[:, 3:6] = grasp
         inputs[:, 6] = 1.0
-        origin = grasp if self.config.frame == "grasp" else np.zeros_like(grasp)
-        start = grasp - origin
+        if self.config.frame == "grasp":  # the model frame's origin; grasp − grasp is zero
+            origin, start = grasp, np.zeros_like(grasp)
+        else:
+            origin = np.zeros_like(grasp)
+            start = grasp - origin
         calibrated = np.maximum(
             self.config.end_std, self.calibration.gaussian_std(judgement.scores)
         )
