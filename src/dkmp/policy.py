@@ -872,9 +872,10 @@ class _FoldedNetwork:
     For one scene this halves the number of numpy operations, which are most of its cost.  A
     batch is bound by the products instead (``N × 129 × 128`` multiply-adds per layer): it goes
     through in blocks of :data:`_CHUNK` rows, each layer writing its 128 units into the first
-    columns of a buffer whose last column holds the constant (the product to a width of 128,
-    a multiple of the kernel's, runs ~5 % faster than to 129), and the buffers are reused
-    from block to block and layer to layer so the activations stay in the cache.
+    columns of a buffer whose last column holds the constant (single-thread sgemm of
+    1000 × 129 × 128 measured 131 GFLOP/s against 124 for × 129: 128 is a multiple of the
+    kernel's width), and the buffers are reused from block to block and layer to layer so the
+    activations stay in the cache.
     """
 
     layers: tuple[np.ndarray, ...]  # (n_inputs + 1, width + 1), then (width + 1, width + 1)
