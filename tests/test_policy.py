@@ -285,3 +285,10 @@ def test_a_huge_but_finite_endpoint_gives_its_trajectory(trained_policy, landmar
     for pts in (landmarks, np.stack([landmarks] * 70)):
         pred = trained_policy.predict(pts)
         assert np.isfinite(pred.mean).all() and np.abs(pred.mean).max() > 1e199
+
+
+def test_a_predictions_phases_cannot_change_the_next_prediction(trained_policy, landmarks):
+    first = trained_policy.predict(landmarks)
+    with pytest.raises(ValueError, match="read-only"):
+        first.phases[1] = 0.5
+    np.testing.assert_array_equal(trained_policy.predict(landmarks).phases, first.phases)

@@ -503,6 +503,9 @@ class DKMPPolicy:
         covs = np.stack([cfg.start_std**2 * np.eye(3), cfg.end_std**2 * np.eye(3)])
         self._conditioner = self.promp.conditioner(_ENDS, covs)
         self._default_phases = np.linspace(0.0, 1.0, cfg.n_steps)
+        # Every prediction hands this array out as its ``phases``: read-only, so that changing
+        # one prediction's phases cannot change the next one's.
+        self._default_phases.setflags(write=False)
         # The conditioned mean at the default phases, in the world, is affine in the model-
         # frame endpoint e and the grasp point g:  offset + e G_end + g G_g,  where G_g is the
         # start gain (world frame: the ProMP starts at g) or the tiling that adds the origin g
