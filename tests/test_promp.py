@@ -179,9 +179,22 @@ def test_trajectory_map_equals_conditioning():
     np.testing.assert_allclose(via_map, cond(values).mean_trajectory(z), atol=1e-12)
 
 
+def _grouped_demos(rng):
+    """Six demonstrations, three of which share one sampling: the grouped path."""
+    *_, trajs, times = _sampled_demos(rng, n_demos=6)
+    shared = np.linspace(0.0, 2.0, 40)
+    promp0 = ProMP()
+    for i in range(3):
+        trajs[i] = promp0.trajectory(rng.normal(0, 0.03, 30), np.linspace(0, 1, 40))
+        times[i] = shared
+    return trajs, times
+
+
 @fixed_iterations
-def test_em_objective_equals_brute_force_log_posterior():
-    """The grouped Woodbury objective equals the dense log-density plus the log priors.
+@pytest.mark.parametrize("which", ["grouped", "whitened"])
+def test_em_objective_equals_brute_force_log_posterior(which):
+    """The EM objective equals the dense log-density plus the log priors, on the grouped path
+    (Woodbury form) and on the whitened one (one sampling).
 
     ``objective_[m]`` of a fit with ``max_iter=m + 1`` is evaluated at the parameters that a fit
     with ``max_iter=m`` returns, so the two fits give parameters and objective to compare.  The
@@ -191,15 +204,14 @@ def test_em_objective_equals_brute_force_log_posterior():
     from scipy.stats import invgamma, invwishart, multivariate_normal
 
     rng = np.random.default_rng(6)
-    *_, trajs, times = _sampled_demos(rng, n_demos=6)
-    shared = np.linspace(0.0, 2.0, 40)  # three demonstrations share one sampling
-    promp0 = ProMP()
-    for i in range(3):
-        trajs[i] = promp0.trajectory(rng.normal(0, 0.03, 30), np.linspace(0, 1, 40))
-        times[i] = shared
+    if which == "grouped":
+        trajs, times = _grouped_demos(rng)
+    else:
+        trajs, times = _one_sampling_demos(rng, 5, t_len=30)
     recorded, brute = [], []
     for m in (1, 3):
         params = ProMP(max_iter=m, tol=0.0).fit(trajs, times)
+        assert (params.n_groups_ > 1) == (which == "grouped")
         recorded.append(ProMP(max_iter=m + 1, tol=0.0).fit(trajs, times).objective_[m])
         k = params.n_weights
         loglik = 0.0
@@ -356,33 +368,6 @@ def test_whitened_em_equals_grouped_em(monkeypatch, n_demos, n_dims, max_iter):
         fast.cov_, general.cov_, rtol=0, atol=1e-9 * np.abs(general.cov_).max()
     )
     assert fast.noise_var_ == pytest.approx(general.noise_var_, rel=1e-9)
-
-
-@fixed_iterations
-def test_whitened_em_objective_equals_brute_force_log_posterior():
-    """The whitened path's objective is the dense log-density plus the log priors (as in
-    :func:`test_em_objective_equals_brute_force_log_posterior`, for one sampling)."""
-    from scipy.stats import invgamma, invwishart, multivariate_normal
-
-    rng = np.random.default_rng(7)
-    trajs, times = _one_sampling_demos(rng, 5, t_len=30)
-    recorded, brute = [], []
-    for m in (1, 4):
-        params = ProMP(max_iter=m, tol=0.0).fit(trajs, times)
-        recorded.append(ProMP(max_iter=m + 1, tol=0.0).fit(trajs, times).objective_[m])
-        k = params.n_weights
-        psi = np.kron(np.eye(3), params.basis(np.linspace(0, 1, 30)))
-        cov = psi @ params.cov_ @ psi.T + params.noise_var_ * np.eye(psi.shape[0])
-        loglik = sum(
-            multivariate_normal(psi @ params.mean_, cov).logpdf(y.T.reshape(-1)) for y in trajs
-        )
-        dof = params.prior_dof
-        prior_cov = invwishart(df=dof, scale=params.prior_weight_var_ * (dof + k + 1) * np.eye(k))
-        a0 = 0.5 * params.prior_noise_count
-        prior_noise = invgamma(a0, scale=a0 * params.prior_noise_var_)
-        brute.append(loglik + prior_cov.logpdf(params.cov_) + prior_noise.logpdf(params.noise_var_))
-    assert recorded[1] - recorded[0] == pytest.approx(brute[1] - brute[0], rel=1e-7, abs=1e-6)
-    assert recorded[1] > recorded[0]
 
 
 def test_whitening_refuses_singular_or_ill_conditioned_gram():
