@@ -84,6 +84,14 @@ def _click(page: SurgeonPage, name: str, point: np.ndarray) -> np.ndarray:
     return wait_for(landed, STEP_TIMEOUT, f"landmark {name} to be set")
 
 
+def _pick_again(page: SurgeonPage, name: str) -> None:
+    """Press landmark ``name``'s *Pick again* button and wait until the app has made it the
+    active one: a click that reaches the server before the button's event is refused ("all
+    five landmarks are set"), and the tour would wait for a landmark that never comes."""
+    page.press(REPICK_BUTTON[name])
+    wait_for(lambda: page.app.landmarks.active == name, STEP_TIMEOUT, f"{name} to be picked again")
+
+
 def _wait_text(page: SurgeonPage, text: str) -> None:
     """Wait until the page shows ``text``."""
     wait_for(lambda: text in page.text(), 30, f"the page to show {text!r}", poll=0.2)
@@ -173,13 +181,13 @@ def tour(app: Any, page: SurgeonPage, shots: Path | None = None) -> dict[str, An
         page.screenshot(shots / "gui-ood.png")
     stage("ood")
     # 3. Pick left again at its place: both ends on one point, then right.
-    page.press("Left")
+    _pick_again(page, "left")
     _click(page, "left", aim["left"])
     report["validation"] = wait_for(
         lambda: app.validation_error, STEP_TIMEOUT, "the validation message"
     )
     _wait_text(page, "These landmarks are not valid")
-    page.press("Right")
+    _pick_again(page, "right")
     _click(page, "right", aim["right"])
     plan = wait_for(
         lambda: app.phase is Phase.PLANNED and app.plan, STEP_TIMEOUT, "the in-distribution plan"
@@ -311,7 +319,7 @@ def prefill_tour(
         page.screenshot(shots / "gui-prefill.png")
     stage("planned")
     if correct is not None:
-        page.press(REPICK_BUTTON[correct])
+        _pick_again(page, correct)
         _click(page, correct, aim[correct])
         plan = wait_for(
             lambda: app.phase is Phase.PLANNED and app.plan, STEP_TIMEOUT, "the corrected plan"
