@@ -1,4 +1,5 @@
 import collections
+import re
 
 import h5py
 import numpy as np
@@ -11,7 +12,7 @@ from dkmp.data import (
     read_dataset,
     write_dataset,
 )
-from dkmp.errors import DatasetError, OutputExistsError
+from dkmp.errors import DatasetError, InputError, OutputExistsError
 from dkmp.synthetic import toy_dataset
 
 
@@ -34,6 +35,46 @@ def test_roundtrip_is_exact(tmp_path):
         np.testing.assert_array_equal(ds.splits[k], again.splits[k])
     light = read_dataset(path, images=False, point_clouds=False)
     assert light.demos[0].image.shape == (0, 0, 3) and light.demos[0].point_cloud.shape == (0, 6)
+
+
+@pytest.mark.parametrize("isolate", [False, True])
+def test_heavy_fields_of_chosen_demonstrations_only(tmp_path, monkeypatch, isolate):
+    """``demos`` reads the images and clouds of those demonstrations only (the rest get the
+    empty arrays, their light fields all read), counts only those against max_total_bytes, and
+    names an index the file does not hold."""
+    from dkmp.data import DataLimits
+
+    ds = toy_dataset("ex-vivo", 12, seed=0)
+    path = tmp_path / "d.h5"
+    write_dataset(path, ds)
+    one = read_dataset(path, demos=[7], isolate=isolate)
+    assert len(one) == 12
+    for i, (a, b) in enumerate(zip(ds.demos, one.demos)):
+        np.testing.assert_array_equal(a.positions, b.positions)
+        if i == 7:
+            np.testing.assert_array_equal(a.point_cloud, b.point_cloud)
+            np.testing.assert_array_equal(a.image, b.image)
+        else:
+            assert b.point_cloud.shape == (0, 6) and b.image.shape == (0, 0, 3)
+
+    def declared(**kw) -> int:  # the bytes a read would load, from its refusal under 1 byte
+        with pytest.raises(DatasetError, match="max_total_bytes") as info:
+            read_dataset(path, limits=DataLimits(max_total_bytes=1), **kw)
+        return int(re.search(r"declare (\d+) bytes", str(info.value)).group(1))
+
+    every, two = declared(), declared(demos=[0, 11])
+    assert two < every
+    tight = DataLimits(max_total_bytes=(two + every) // 2)
+    with pytest.raises(DatasetError, match="max_total_bytes"):
+        read_dataset(path, limits=tight)
+    assert read_dataset(path, demos=[0, 11], limits=tight).demos[11].point_cloud.size
+    with pytest.raises(
+        DatasetError, match=r"holds 12 demonstrations \(indices 0..11\); asked for demonstration 12"
+    ):
+        read_dataset(path, demos=[3, 12])
+    for bad in ([-1], [1.5], "3", 3):
+        with pytest.raises(InputError, match="demos: expected"):
+            read_dataset(path, demos=bad)
 
 
 def test_no_overwrite_without_force_and_no_partial_file(tmp_path):

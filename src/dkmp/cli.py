@@ -208,14 +208,14 @@ def _about(option: str, path: Path) -> Iterator[None]:
         raise
 
 
-def _read_data(option: str, path: Path, heavy: bool = False):
-    """The dataset at ``path``, light (no images or point clouds) unless ``heavy``; errors name
-    ``option``."""
+def _read_data(option: str, path: Path, heavy: bool = False, demos: list[int] | None = None):
+    """The dataset at ``path``, light (no images or point clouds) unless ``heavy`` (then for
+    the demonstrations ``demos`` only, or all); errors name ``option``."""
     from dkmp.data import read_dataset
 
     try:
         with _about(option, path):
-            return read_dataset(path, images=heavy, point_clouds=heavy)
+            return read_dataset(path, images=heavy, point_clouds=heavy, demos=demos)
     except OSError as exc:
         raise DatasetError(f"{option} {path}: cannot read it ({exc.strerror or exc})") from exc
     except (ValueError, TypeError, KeyError, IndexError, OverflowError, RecursionError) as exc:
@@ -417,12 +417,9 @@ def _proposed_landmarks(args: argparse.Namespace, scene: Path):
             return proposer.propose(cloud, labels, camera)
     from dkmp.proposal_eval import camera_from_metadata, scene_labels
 
-    dataset = _read_data("--scene", scene, heavy=True)
-    n = len(dataset)
-    if not args.demo < n:
-        raise InputError(
-            f"--demo {args.demo}: {scene} holds {n} demonstrations (indices 0..{n - 1})"
-        )
+    # The one scene's cloud and image only (a file's clouds can be large); an index beyond the
+    # file is named by read_dataset.
+    dataset = _read_data("--scene", scene, heavy=True, demos=[args.demo])
     demo = dataset.demos[args.demo]
     where = f"--scene {scene}"
     if demo.point_cloud.shape[0] == 0:

@@ -22,7 +22,7 @@ import signal
 import stat
 import sys
 import warnings
-from collections.abc import Iterator
+from collections.abc import Collection, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -50,7 +50,7 @@ from dkmp.data.schema import (
     Field,
 )
 from dkmp.data.splits import METHOD_GIVEN, validate_splits
-from dkmp.errors import DatasetError, OutputWriteError
+from dkmp.errors import DatasetError, InputError, OutputWriteError
 
 #: What h5py raises for a file it cannot read (besides our own DatasetError, a ValueError).
 _H5_ERRORS = (OSError, RuntimeError, KeyError, TypeError, ValueError, AttributeError)
@@ -300,6 +300,7 @@ def read_dataset(
     *,
     images: bool = True,
     point_clouds: bool = True,
+    demos: Collection[int] | None = None,
     limits: DataLimits = DEFAULT_DATA_LIMITS,
     isolate: bool | None = None,
 ) -> DemonstrationSet:
@@ -322,6 +323,12 @@ def read_dataset(
         When false they are still checked from the file's metadata (present, dtype, declared
         shape, chunk size) but not read, and returned as empty arrays of the right rank
         (``(0, 0, 3)``, ``(0, 0)``, ``(0,)`` and ``(0, 6)``), which is enough for DKMP training.
+    demos : collection of int, optional
+        Read the heavy fields that ``images`` and ``point_clouds`` select only for these
+        demonstrations (indices into the file); the others get the empty arrays.  Every
+        demonstration's light fields are still read and checked.  One recorded scene of a
+        large file (``dkmp gui --scene``, ``dkmp predict --propose``) then costs its own
+        cloud, not all of them, and stays within ``max_total_bytes``.  None (default): all.
     limits : DataLimits
         Plausibility and size limits (see :class:`~dkmp.data.DataLimits`).
     isolate : bool or None
@@ -343,15 +350,28 @@ def read_dataset(
         attribute type, a link, a size beyond the limits, an invalid demonstration or split.
     """
     path = Path(path)
+    heavy = _heavy_selection(demos)
     _check_regular_file(path)
     if (ISOLATE if isolate is None else isolate) and hasattr(os, "fork"):
-        _probe_in_child(path, images, point_clouds, limits)
+        _probe_in_child(path, images, point_clouds, limits, heavy)
     try:
         f = h5py.File(path, "r")
     except _H5_ERRORS as exc:
         raise DatasetError(f"{path}: not a readable HDF5 file ({_one_line(exc)})") from None
     with f, _reading(str(path)):
-        return _read(path, f, images, point_clouds, limits)
+        return _read(path, f, images, point_clouds, limits, heavy)
+
+
+def _heavy_selection(demos: Collection[int] | None) -> frozenset[int] | None:
+    """``read_dataset``'s ``demos`` as a set of indices (None: all), checked to be integers."""
+    if demos is None:
+        return None
+    if isinstance(demos, str | bytes) or not isinstance(demos, Collection):
+        raise InputError(f"demos: expected a collection of demonstration indices, got {demos!r}")
+    for i in demos:
+        if not isinstance(i, int | np.integer) or isinstance(i, bool) or i < 0:
+            raise InputError(f"demos: expected demonstration indices >= 0, got {i!r}")
+    return frozenset(int(i) for i in demos)
 
 
 @dataclass
@@ -371,9 +391,14 @@ class _SplitPlan:
 
 
 def _read(
-    path: Path, f: h5py.File, images: bool, point_clouds: bool, limits: DataLimits
+    path: Path,
+    f: h5py.File,
+    images: bool,
+    point_clouds: bool,
+    limits: DataLimits,
+    heavy: frozenset[int] | None = None,
 ) -> DemonstrationSet:
-    plan = _plan(path, f, images, point_clouds, limits)
+    plan = _plan(path, f, images, point_clouds, limits, heavy)
     demos = [_read_demo(p, limits) for p in plan.demos]
     check_outliers(
         np.array([d.positions[-1] - d.positions[0] for d in demos]).reshape(-1, 3),
@@ -388,7 +413,12 @@ def _read(
 
 
 def _plan(
-    path: Path, f: h5py.File, images: bool, point_clouds: bool, limits: DataLimits
+    path: Path,
+    f: h5py.File,
+    images: bool,
+    point_clouds: bool,
+    limits: DataLimits,
+    heavy: frozenset[int] | None = None,
 ) -> _FilePlan:
     fmt = _attr(f, "format", f"{path}: attribute 'format'")
     if fmt is _MISSING or not isinstance(_scalar(fmt), str | bytes | np.bytes_):
@@ -427,11 +457,18 @@ def _plan(
             f"{path}: /demos holds {n_groups} members, expected the {n_declared} demonstrations "
             f"000000..{n_declared - 1:06d} of attribute 'n_demos' (truncated or edited file?)"
         )
+    missing = sorted(i for i in heavy or () if i >= n_declared)
+    if missing:
+        raise DatasetError(
+            f"{path}: holds {n_declared} demonstrations (indices 0..{n_declared - 1}); asked "
+            f"for demonstration {missing[0]}"
+        )
     plans, total = [], 0
     for i, name in enumerate(names):
         where = f"{path}: demonstration {i}"
         group = _member(demos_group, name, f"{where} (/demos/{name})", h5py.Group)
-        plan, n_bytes = _plan_demo(group, where, images, point_clouds, limits)
+        chosen = heavy is None or i in heavy
+        plan, n_bytes = _plan_demo(group, where, images and chosen, point_clouds and chosen, limits)
         plans.append(plan)
         total += n_bytes
     split_plan = _plan_splits(f, path, n_declared, limits)
@@ -444,7 +481,13 @@ def _plan(
     return _FilePlan(metadata, plans, split_plan)
 
 
-def _probe_in_child(path: Path, images: bool, point_clouds: bool, limits: DataLimits) -> None:
+def _probe_in_child(
+    path: Path,
+    images: bool,
+    point_clouds: bool,
+    limits: DataLimits,
+    heavy: frozenset[int] | None = None,
+) -> None:
     """Walk the file's structure and read its light arrays in a forked child process first.
 
     The HDF5 library is not memory-safe on malformed input: a corrupt global heap behind a
@@ -463,7 +506,7 @@ def _probe_in_child(path: Path, images: bool, point_clouds: bool, limits: DataLi
             os.close(read_end)
             faulthandler.disable()  # a crash is possible here; no dump of the stack
             with h5py.File(path, "r") as f:
-                plan = _plan(path, f, images, point_clouds, limits)
+                plan = _plan(path, f, images, point_clouds, limits, heavy)
                 for demo in plan.demos:
                     for name, (ds, _, load) in demo.datasets.items():
                         if load and name in _LIGHT_FIELDS:

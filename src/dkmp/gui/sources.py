@@ -310,12 +310,8 @@ class RecordedSource:
                 self._read(read_dataset)
 
     def _read(self, read_dataset) -> None:
-        data = read_dataset(self.path)
-        if not self.index < len(data):
-            raise InputError(
-                f"--demo: {self.path} holds {len(data)} demonstrations (0..{len(data) - 1}), "
-                f"got {self.index}"
-            )
+        # This scene's heavy fields only; an index beyond the file is named by read_dataset.
+        data = read_dataset(self.path, demos=[self.index])
         demo = data.demos[self.index]
         if len(demo.point_cloud) == 0:
             raise InputError(f"--scene {self.path}: demonstration {self.index} has no point cloud")
