@@ -65,6 +65,27 @@ def test_repick_move_undo_and_reset():
     assert marks.undo() is None
 
 
+def test_the_surgeons_reset_keeps_the_effort_a_new_scene_does_not():
+    """*Reset* within a scene clears the landmarks but the clicks and the picking time so
+    far still count; a new scene (``reset``) starts them from zero."""
+    marks = LandmarkSet(clock=Clock())
+    for k in range(3):
+        marks.place(_points(k))
+    marks.clear()
+    assert marks.missing == list(LANDMARK_NAMES) and marks.active == "start"
+    assert marks.clicks == 3 and not marks.can_undo
+    for k in range(5):
+        marks.place(_points(k))
+    assert marks.clicks == 8 and marks.picking_seconds == pytest.approx(7 * 1.5)
+    marks.reset()
+    assert marks.clicks == 0 and marks.picking_seconds is None
+    marks.place(_points(0))
+    marks.prefill(_proposal({}), keep_effort=True)  # the reset back to a proposal
+    assert marks.clicks == 1 and marks.complete
+    marks.prefill(_proposal({}))  # a new scene's proposal
+    assert marks.clicks == 0 and marks.first_click is None
+
+
 def test_a_landmark_set_out_of_order_keeps_the_guide_on_the_first_missing_one():
     marks = LandmarkSet()
     marks.place(_points(0))  # start

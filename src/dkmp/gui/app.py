@@ -855,12 +855,13 @@ class SurgeonApp:
         with self._lock:
             if not self._landmarks_editable():
                 return
+            # The clicks and the picking time so far still count (the log's effort).
             if self.proposal is not None and self.landmarks.proposal:
-                self.landmarks.prefill(self.proposal)  # back to the proposal
+                self.landmarks.prefill(self.proposal, keep_effort=True)  # back to the proposal
                 self._corrections_logged = 0
                 self._landmarks_changed("Landmarks reset to the proposal.")
             else:
-                self.landmarks.reset()
+                self.landmarks.clear()
                 self._landmarks_changed("Landmarks reset.")
 
     @_guarded

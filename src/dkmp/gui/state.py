@@ -129,13 +129,18 @@ class LandmarkSet:
     # -- what is set ---------------------------------------------------------------------------
 
     def reset(self) -> None:
-        """Clear every landmark, the history, the times and any proposal."""
-        self._points: dict[str, np.ndarray | None] = dict.fromkeys(LANDMARK_NAMES)
-        self._history: list[_Change] = []
-        self.active: str | None = LANDMARK_NAMES[0]
+        """Clear every landmark, the history, the times and any proposal (a new scene)."""
         self.first_click: float | None = None
         self.last_click: float | None = None
         self.clicks = 0
+        self.clear()
+
+    def clear(self) -> None:
+        """Clear every landmark, the history and any proposal, but keep the clicks and the
+        picking time: the surgeon's *Reset* within one scene, whose effort still counts."""
+        self._points: dict[str, np.ndarray | None] = dict.fromkeys(LANDMARK_NAMES)
+        self._history: list[_Change] = []
+        self.active: str | None = LANDMARK_NAMES[0]
         #: The proposal per landmark (empty without one), as :meth:`prefill` received it.
         self.proposal: dict[str, Proposed] = {}
         #: Proposal threshold (None without a proposal).
@@ -146,7 +151,7 @@ class LandmarkSet:
 
     # -- a proposal ------------------------------------------------------------------------------
 
-    def prefill(self, proposal: Any) -> list[str]:
+    def prefill(self, proposal: Any, keep_effort: bool = False) -> list[str]:
         """Set the landmarks ``proposal`` is confident of, after clearing everything.
 
         Parameters
@@ -154,6 +159,9 @@ class LandmarkSet:
         proposal : dkmp.proposal.Proposal
             Or anything with ``landmarks`` (each with ``name``, ``position`` (3,) or None,
             ``confidence``, ``reason``, ``source``) and ``threshold``.
+        keep_effort : bool
+            Keep the clicks and the picking time so far (a reset to the proposal within one
+            scene, :meth:`clear`); default: a new scene (:meth:`reset`).
 
         Returns
         -------
@@ -167,7 +175,10 @@ class LandmarkSet:
         InputError
             A proposed position that is not three finite numbers, or an unknown name.
         """
-        self.reset()
+        if keep_effort:
+            self.clear()
+        else:
+            self.reset()
         threshold = float(proposal.threshold)
         entries: dict[str, Proposed] = {}
         for item in proposal.landmarks:
