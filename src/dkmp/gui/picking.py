@@ -2,8 +2,7 @@
 
 A browser reports a click on the 3-D view as a ray (origin and direction in the scene frame);
 the point cloud itself is not a clickable object.  :func:`pick` finds the cloud point the
-surgeon meant, with the rule the simulated surgeon of :mod:`dkmp.sim.recovery` uses, so that
-clicked landmarks have the statistics of the training data:
+surgeon meant:
 
 1. the points within ``radius_px`` of the ray *on screen* (the distance from the ray divided by
    the depth along it, times the focal length in pixels) are under the cursor;
@@ -13,6 +12,13 @@ clicked landmarks have the statistics of the training data:
 
 No point under the cursor means a click on empty space (``None``): the page says so instead of
 jumping to a far point.
+
+This is close to, not the same as, the rule of the simulated surgeon whose clicks made the
+training landmarks (:func:`dkmp.sim.recovery.pick_point`): that one takes the point under the
+cursor nearest to the camera, and with none under the cursor the nearest on screen.  Both
+select a point of the visible surface under the cursor; the one here may lie up to
+``surface_depth`` deeper and is the one the cursor is on, not the frontmost at the cursor's
+edge.
 
 :class:`ViewCamera` is a browser's camera as it reports it (position, orientation, vertical
 field of view, canvas size; the OpenCV convention: x right, y down, z forward), with the
