@@ -88,3 +88,32 @@ def test_a_png_view_shows_the_camera(tmp_path):
     assert main([*args, "--view", "png", "--view-dir", str(view)]) == 0
     assert (view / "view.png").stat().st_size > 10_000
     assert len(read_dataset(data)) == 0  # discarded, nothing saved; the file is still valid
+
+
+def test_pacing_drops_a_lag_instead_of_sprinting_to_catch_up(monkeypatch):
+    """Real-time pacing sleeps while the scene is ahead of the wall clock; after a slow step
+    that left it far behind it re-anchors, so the scene never runs faster than real time."""
+    from types import SimpleNamespace
+
+    import dkmp.execution.teleop as teleop
+
+    wall = {"t": 0.0}
+    slept = []
+    monkeypatch.setattr(teleop.time, "perf_counter", lambda: wall["t"])
+    monkeypatch.setattr(teleop.time, "sleep", lambda s: slept.append(s))
+    session = object.__new__(teleop.TeleopSession)
+    session.realtime, session._wall0, session._sim0 = True, None, 0.0
+    session.surgery = SimpleNamespace(scene=SimpleNamespace(time=0.0))
+    session._pace()  # anchors
+    session.scene.time, wall["t"] = 0.02, 0.0
+    session._pace()
+    assert slept == [pytest.approx(0.02)]  # ahead: waits for the wall clock
+    session.scene.time, wall["t"] = 0.04, 1.0  # a slow second: the scene is 0.96 s behind
+    session._pace()
+    assert len(slept) == 1  # no sleep, and the lag is dropped:
+    session.scene.time = 0.06  # the next 20 ms of scene time wait for 20 ms of wall time
+    session._pace()
+    assert slept[1:] == [pytest.approx(0.02)]
+    session.scene.time, wall["t"] = 0.08, 1.05  # behind by less than MAX_LAG: caught up
+    session._pace()
+    assert len(slept) == 2 and session._wall0 == 1.0

@@ -99,6 +99,9 @@ MOTION: dict[str, tuple[float, float, float]] = {
 }
 #: Recording rate of the demonstrations (Hz), as the simulated datasets'.
 SAMPLE_RATE = 25.0
+#: Seconds the paced simulation may fall behind the wall clock before the lag is dropped
+#: rather than caught up (``TeleopSession._pace``).
+MAX_LAG = 0.1
 #: The continuous velocity command of a gamepad (not a script action): ``Command(VELOCITY,
 #: velocity=(x, y, z))`` sets the commanded velocity to that fraction of the guide's speed
 #: limit, in the scene frame (a vector longer than 1 is shortened to 1).
@@ -416,6 +419,10 @@ class TeleopSession:
         self._pace()
 
     def _pace(self) -> None:
+        """Keep the simulation at wall-clock speed: sleep while it is ahead.  When it falls
+        behind by more than :data:`MAX_LAG` (a slow step, a busy machine), the lag is dropped
+        instead of caught up: catching up would run the scene, and the arm under the
+        operator's held key, faster than real time until it had."""
         if not self.realtime:
             return
         now = time.perf_counter()
@@ -424,6 +431,8 @@ class TeleopSession:
         ahead = (self.scene.time - self._sim0) - (now - self._wall0)
         if ahead > 0:
             time.sleep(min(ahead, 0.05))
+        elif ahead < -MAX_LAG:
+            self._wall0, self._sim0 = now, self.scene.time
 
     def _act(self, command: Command) -> None:
         a = command.action
