@@ -237,6 +237,7 @@ def _prediction_rows(rng) -> tuple[list[Row], DKMPPolicy]:
     batch = np.stack([test[i % len(test)].landmarks for i in range(1000)])
     t_batch = median_seconds(lambda: policy.predict(batch), repeats=25)
     t_band = median_seconds(lambda: policy.predict(one).std, repeats=15, number=200)
+    floor = _network_product_seconds(policy, len(batch))
     rows = [
         Row(
             "one prediction, landmarks -> trajectory (100 steps)",
@@ -246,10 +247,32 @@ def _prediction_rows(rng) -> tuple[list[Row], DKMPPolicy]:
             "<= 40 µs",
             t_one <= 40e-6,
         ),
-        Row("1000 predictions batched", t_batch, None, "", "<= 2 ms", t_batch <= 2e-3),
+        Row(
+            "1000 predictions batched",
+            t_batch,
+            None,
+            "",
+            "<= 2 ms",
+            t_batch <= 2e-3,
+            f"the network's matrix products alone take {1e3 * floor:.2f} ms (float32, one "
+            "thread): the floor",
+        ),
         Row("one prediction with its covariance band", t_band, None, "", "", None),
     ]
     return rows, policy
+
+
+def _network_product_seconds(policy: DKMPPolicy, n: int) -> float:
+    """The endpoint network's matrix products for ``n`` scenes, timed alone (float32, the
+    shapes the prediction uses): what no batched prediction can go below on this CPU."""
+    mats = [*policy._fast_net.layers, policy._fast_net.head]
+    inputs = [np.ones((n, w.shape[0]), np.float32) for w in mats]
+
+    def products() -> None:
+        for x, w in zip(inputs, mats):
+            x @ w
+
+    return median_seconds(products, repeats=25)
 
 
 def _fresh_process_rows(policy: DKMPPolicy, repeats: int = 7) -> list[Row]:
