@@ -92,7 +92,12 @@ def test_ctrl_c_exits_130_and_removes_its_temporary(tmp_path):
     time.sleep(0.3)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
-    assert proc.returncode == 130
+    # 130 from dkmp's handler; or the interpreter ends itself by SIGINT after that handler
+    # returned 130, when the interrupt landed in code run by eval() of a string (numpy.f2py's
+    # import, pulled in by scipy, does that): CPython 3.11 marks such a KeyboardInterrupt as
+    # unhandled and re-raises SIGINT at exit whatever the status (its exit-by-SIGINT of
+    # bpo-1054041; seen here about once in 20 runs). A shell shows 130 for both.
+    assert proc.returncode in (130, -signal.SIGINT)
     assert err == "dkmp demo: interrupted\n"
     assert sorted(tmp_path.iterdir()) == []
 

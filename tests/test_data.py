@@ -12,7 +12,7 @@ from dkmp.data import (
     read_dataset,
     write_dataset,
 )
-from dkmp.errors import DatasetError, InputError, OutputExistsError
+from dkmp.errors import DatasetError, DemonstrationIndexError, InputError, OutputExistsError
 from dkmp.synthetic import toy_dataset
 
 
@@ -69,9 +69,11 @@ def test_heavy_fields_of_chosen_demonstrations_only(tmp_path, monkeypatch, isola
         read_dataset(path, limits=tight)
     assert read_dataset(path, demos=[0, 11], limits=tight).demos[11].point_cloud.size
     with pytest.raises(
-        DatasetError, match=r"holds 12 demonstrations \(indices 0..11\); asked for demonstration 12"
-    ):
+        DemonstrationIndexError,
+        match=r"holds 12 demonstrations \(indices 0..11\); asked for demonstration 12",
+    ) as info:
         read_dataset(path, demos=[3, 12])
+    assert (info.value.n_demos, info.value.index) == (12, 12)
     for bad in ([-1], [1.5], "3", 3):
         with pytest.raises(InputError, match="demos: expected"):
             read_dataset(path, demos=bad)

@@ -176,8 +176,7 @@ def test_bad_scene_inputs_are_named(capsys, scene_files, sim_policy_dir, tmp_pat
         capsys, "--model", model, "--propose", "--scene", scene_files["h5"], "--demo", 3
     )
     assert code == EXIT_FAILURE
-    where = f"--scene {scene_files['h5']}"
-    assert f"{where}: holds 3 demonstrations (indices 0..2); asked for demonstration 3" in err
+    assert f"--demo 3: {scene_files['h5']} holds 3 demonstrations (indices 0..2)" in err
     not_npz = tmp_path / "scene.npz"
     not_npz.write_text("not an archive")
     code, _, err = _run(capsys, "--model", model, "--propose", "--cloud", not_npz)

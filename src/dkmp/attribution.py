@@ -49,7 +49,9 @@ class Attribution:
     endpoint, baseline_endpoint : ndarray, shape (3,)
         ``g(f)`` and ``g(f̄)`` in the model frame.
     n_segments : int
-        Linear pieces of the path from the baseline (a measure of how non-linear it was).
+        Linear pieces of positive length on the path from the baseline (a measure of how
+        non-linear it was).  An earlier implementation, walking the path piece by piece,
+        also counted the tiny steps it took past each switch point (about 1.4 times as many).
     """
 
     per_input: np.ndarray
@@ -146,7 +148,7 @@ def integrated_gradients(
     skip_after = net.config.layers_per_block - 1
     start = (x0 - x_scaler.mean) * inv_std  # standardized input at α = 0
     delta = (x - x0) * inv_std  # its change per unit α
-    alphas = _switch_points(weights, biases, skip_after, start, delta)
+    alphas = _switch_points(weights, biases, start, delta)
     # ∫ ∂out/∂x̂ dα: the network is linear on each piece, (out, in) → (in, out).
     integrated = _integrated_jacobian(weights, biases, skip_after, alphas, start, delta).T
     # ∂g/∂x = diag(1/s) ∂net/∂x̂ · diag(s'); IG_i = (x_i − x0_i) ∫ ∂g/∂x_i dα.
@@ -167,33 +169,31 @@ def integrated_gradients(
 MAX_SEGMENTS = 100_000
 
 
-def _switch_points(weights, biases, skip_after, start, delta) -> np.ndarray:
+def _switch_points(weights, biases, start, delta) -> np.ndarray:
     """The α in [0, 1] where a unit of the network switches on or off along
     ``start + α · delta``, sorted, with 0 and 1 (or the point :data:`MAX_SEGMENTS` stops at).
 
     Layer by layer: between two consecutive points already found, every layer input so far is
     linear in α, so each pre-activation of the next layer is too and crosses zero at most once,
     where its values at the two ends change sign.  The crossings become new points, where the
-    pre-activations (and the skip) follow by linear interpolation.  One matrix product per
-    layer for all points, instead of one forward pass per piece.
+    pre-activations follow by linear interpolation.  One matrix product per layer for all
+    points, instead of one forward pass per piece.  (The skip connection joins only at the
+    head, which is linear: it adds no switch points.)
     """
     alphas = np.array([0.0, 1.0])
     h = np.stack([start, start + delta])  # the layer's input at the points
-    skip = None  # block 1's output at the points, once past it
-    for i, (w, b) in enumerate(zip(weights[:-1], biases[:-1])):
+    for w, b in zip(weights[:-1], biases[:-1]):
         z = h @ w + b
         k, unit = np.nonzero(z[:-1] * z[1:] < 0)  # interval k: points k and k + 1
         if k.size:
             frac = (z[k, unit] / (z[k, unit] - z[k + 1, unit]))[:, None]
-            carried = [alphas[:, None], z] + ([] if skip is None else [skip])
-            new = [c[k] + frac * (c[k + 1] - c[k]) for c in carried]
-            order = np.argsort(np.concatenate([alphas, new[0][:, 0]]), kind="stable")
+            new_alphas = alphas[k] + frac[:, 0] * (alphas[k + 1] - alphas[k])
+            new_z = z[k] + frac * (z[k + 1] - z[k])
+            order = np.argsort(np.concatenate([alphas, new_alphas]), kind="stable")
             order = order[: MAX_SEGMENTS + 1]
-            column, z, *rest = [np.concatenate([c, n])[order] for c, n in zip(carried, new)]
-            alphas, skip = column[:, 0], (rest[0] if rest else None)
+            alphas = np.concatenate([alphas, new_alphas])[order]
+            z = np.concatenate([z, new_z])[order]
         h = np.maximum(z, 0.0)
-        if i == skip_after:
-            skip = h
     return alphas
 
 

@@ -22,7 +22,13 @@ from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 
 from dkmp._io import Output, check_outputs, remove_stale_temporaries, require_input
-from dkmp.errors import DatasetError, DkmpError, InputError, ModelFileError
+from dkmp.errors import (
+    DatasetError,
+    DemonstrationIndexError,
+    DkmpError,
+    InputError,
+    ModelFileError,
+)
 
 EXIT_OK = 0
 EXIT_FAILURE = 1  # a bad input file or value, or a failure while running
@@ -417,9 +423,14 @@ def _proposed_landmarks(args: argparse.Namespace, scene: Path):
             return proposer.propose(cloud, labels, camera)
     from dkmp.proposal_eval import camera_from_metadata, scene_labels
 
-    # The one scene's cloud and image only (a file's clouds can be large); an index beyond the
-    # file is named by read_dataset.
-    dataset = _read_data("--scene", scene, heavy=True, demos=[args.demo])
+    # The one scene's cloud and image only (a file's clouds can be large).
+    try:
+        dataset = _read_data("--scene", scene, heavy=True, demos=[args.demo])
+    except DemonstrationIndexError as exc:
+        n = exc.n_demos
+        raise InputError(
+            f"--demo {args.demo}: {scene} holds {n} demonstrations (indices 0..{n - 1})"
+        ) from None
     demo = dataset.demos[args.demo]
     where = f"--scene {scene}"
     if demo.point_cloud.shape[0] == 0:

@@ -24,6 +24,16 @@ class DatasetError(DkmpError, ValueError):
     """A dataset file is missing, malformed, or a demonstration in it is invalid."""
 
 
+class DemonstrationIndexError(DatasetError):
+    """A demonstration asked for by index that the file does not hold (``n_demos`` it does
+    hold, ``index`` the first one asked for beyond them): callers that took the index from an
+    option name it (``--demo``)."""
+
+    def __init__(self, message: str, n_demos: int, index: int) -> None:
+        super().__init__(message)
+        self.n_demos, self.index = n_demos, index
+
+
 class ModelFileError(DkmpError):
     """A saved model directory is missing, truncated, foreign or of an unknown version."""
 

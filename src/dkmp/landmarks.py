@@ -188,7 +188,10 @@ def check_scenes(
     For a batch, one product gives the features, the dissection line, the offsets from the
     centroid and the grasp point, and a valid batch (nearly every one) costs that product, a
     test for NaN and inf, and one comparison; one scene is checked with plain floats first.
-    When anything fails, the checks are repeated one by one to name what is wrong.
+    When anything fails, the checks are repeated one by one to name what is wrong.  The
+    limits are thus written three times (floats, the combined comparison, the one-by-one
+    checks); the tests hold the three to each other, and a scene that the combined comparison
+    refuses by a rounding difference at a limit, but the one-by-one checks pass, is accepted.
 
     Parameters
     ----------
@@ -218,10 +221,10 @@ def check_scenes(
         _raise_invalid(arr, limits, what)
     n = arr.shape[0]
     flat = arr.reshape(n, 15)
-    vectors = flat @ _LENGTHS_FLAT  # (N, 18): line, offsets
     # line² >= min² and every (25/16) offset² <= max², as one comparison (False for NaN).
     # Absurd coordinates (1e200 m) overflow to inf, which fails it too: no warning for that.
     with np.errstate(over="ignore", invalid="ignore"):
+        vectors = flat @ _LENGTHS_FLAT  # (N, 18): line, offsets
         lengths2 = np.square(vectors, out=vectors) @ _SUM3
     if not (lengths2 <= limits._check_bound).all():
         _raise_invalid(arr, limits, what)

@@ -379,8 +379,9 @@ def _demonstration_blocks(
         if not np.isfinite(sum_sq):
             finite = np.isfinite(values).all(axis=(1, 2))
             if finite.all():
+                i = index[int(np.abs(values).max(axis=(1, 2)).argmax())]
                 raise InputError(
-                    "trajectories: values too large (their squares overflow); rescale them"
+                    f"trajectories[{i}]: values too large (their squares overflow); rescale them"
                 )
             i = index[_first_bad_row(finite)]
             raise InputError(
@@ -457,14 +458,6 @@ def _group_phases(phases: np.ndarray, tol: float) -> list[tuple[np.ndarray, np.n
 def _matvec(mats: np.ndarray, vecs: np.ndarray) -> np.ndarray:
     """``mats[g] @ vecs[g]`` for stacks (G, K, K) and (G, K) → (G, K)."""
     return (mats @ vecs[..., None])[..., 0]
-
-
-def _per_group(mats: np.ndarray, vecs: np.ndarray, members: list[np.ndarray]) -> np.ndarray:
-    """``mats[g] @ vecs[i]`` for every demonstration ``i`` of every group ``g``, (N, K)."""
-    out = np.empty_like(vecs)
-    for g, idx in enumerate(members):
-        out[idx] = vecs[idx] @ mats[g].T
-    return out
 
 
 def _spd_inverse(mats: np.ndarray, what: str) -> tuple[np.ndarray, np.ndarray]:

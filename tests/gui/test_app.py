@@ -11,7 +11,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from dkmp.errors import ModelFileError
+from dkmp.errors import InputError, ModelFileError
 from dkmp.gui.app import Phase, check_host
 from dkmp.gui.browser import wait_for
 from dkmp.gui.log import read_log
@@ -466,3 +466,8 @@ def test_a_failing_live_view_is_reported_once_and_the_robot_goes_on(
     assert [e["message"] for e in events] == [
         "the live view (the retraction goes on): RuntimeError: the view went away"
     ]
+
+
+def test_a_recorded_scene_beyond_the_file_names_demo(gui_scene_file):
+    with pytest.raises(InputError, match=r"--demo: .* holds 12 demonstrations \(0..11\), got 70"):
+        RecordedSource(gui_scene_file, demo=70).open()

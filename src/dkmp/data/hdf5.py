@@ -50,7 +50,7 @@ from dkmp.data.schema import (
     Field,
 )
 from dkmp.data.splits import METHOD_GIVEN, validate_splits
-from dkmp.errors import DatasetError, InputError, OutputWriteError
+from dkmp.errors import DatasetError, DemonstrationIndexError, InputError, OutputWriteError
 
 #: What h5py raises for a file it cannot read (besides our own DatasetError, a ValueError).
 _H5_ERRORS = (OSError, RuntimeError, KeyError, TypeError, ValueError, AttributeError)
@@ -347,7 +347,11 @@ def read_dataset(
     DatasetError
         One line naming the file and, where it applies, the demonstration, the field and the
         limit: missing file, not a regular file, not HDF5, wrong format or version, a wrong
-        attribute type, a link, a size beyond the limits, an invalid demonstration or split.
+        attribute type, a link, a size beyond the limits, an invalid demonstration or split;
+        :class:`~dkmp.errors.DemonstrationIndexError` for an index of ``demos`` beyond the
+        file's demonstrations.
+    InputError
+        ``demos`` is not a collection of non-negative integers.
     """
     path = Path(path)
     heavy = _heavy_selection(demos)
@@ -459,9 +463,11 @@ def _plan(
         )
     missing = sorted(i for i in heavy or () if i >= n_declared)
     if missing:
-        raise DatasetError(
+        raise DemonstrationIndexError(
             f"{path}: holds {n_declared} demonstrations (indices 0..{n_declared - 1}); asked "
-            f"for demonstration {missing[0]}"
+            f"for demonstration {missing[0]}",
+            n_declared,
+            missing[0],
         )
     plans, total = [], 0
     for i, name in enumerate(names):

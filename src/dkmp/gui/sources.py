@@ -310,8 +310,15 @@ class RecordedSource:
                 self._read(read_dataset)
 
     def _read(self, read_dataset) -> None:
-        # This scene's heavy fields only; an index beyond the file is named by read_dataset.
-        data = read_dataset(self.path, demos=[self.index])
+        from dkmp.errors import DemonstrationIndexError
+
+        try:  # this scene's heavy fields only
+            data = read_dataset(self.path, demos=[self.index])
+        except DemonstrationIndexError as exc:
+            n = exc.n_demos
+            raise InputError(
+                f"--demo: {self.path} holds {n} demonstrations (0..{n - 1}), got {self.index}"
+            ) from None
         demo = data.demos[self.index]
         if len(demo.point_cloud) == 0:
             raise InputError(f"--scene {self.path}: demonstration {self.index} has no point cloud")
