@@ -115,3 +115,18 @@ def test_the_path_is_cut_after_max_segments(trained_policy, scenes, monkeypatch)
     monkeypatch.setattr(dkmp.attribution, "MAX_SEGMENTS", 5)
     a = trained_policy.explain(scenes[0])
     assert a.n_segments == 5 and a.completeness_error > 1e-6
+
+
+def test_pieces_through_the_backward_pass_in_blocks_give_the_same(
+    trained_policy, scenes, monkeypatch
+):
+    """The pieces go back through the network in blocks (bounded memory): a block size that
+    splits the path many times gives the same attribution."""
+    import dkmp.attribution
+
+    whole = trained_policy.explain(scenes[1])
+    monkeypatch.setattr(dkmp.attribution, "_PIECES_AT_ONCE", 7)
+    blocks = trained_policy.explain(scenes[1])
+    assert whole.n_segments > 3 * 7  # several blocks
+    scale = np.abs(whole.per_input).max()
+    np.testing.assert_allclose(blocks.per_input, whole.per_input, rtol=0, atol=1e-12 * scale)

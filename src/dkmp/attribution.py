@@ -204,24 +204,32 @@ def _integrated_jacobian(weights, biases, skip_after, alphas, start, delta) -> n
     through the layers (cheaper than carrying the input directions forward), each weighted by
     its piece's length from the start so that the sum can close the last product.
     """
-    lengths = np.diff(alphas)
-    masks = []
-    h = start + (0.5 * (alphas[:-1] + alphas[1:]))[:, None] * delta
-    for w, b in zip(weights[:-1], biases[:-1]):  # the skip joins after: no unit sees it
-        z = h @ w + b
-        masks.append(z > 0)
-        h = np.maximum(z, 0.0)
     head = weights[-1].T  # ∂out/∂(h2 + h1): the same for block 2's output and the skip
-    weighted = lengths[:, None, None] * head  # (M, out, width)
-    grad = weighted
-    for i in range(len(weights) - 2, -1, -1):
-        if i == skip_after:  # grad is ∂out/∂h1 through block 2; add the skip's share
-            grad = grad + weighted
-        grad = grad * masks[i][:, None, :]
-        if i:  # one product for all pieces' rows
-            grad = (grad.reshape(-1, grad.shape[2]) @ weights[i].T).reshape(grad.shape)
+    total = np.zeros(head.shape)
+    # Pieces in blocks of _PIECES_AT_ONCE: the memory stays bounded at MAX_SEGMENTS pieces.
+    for lo in range(0, alphas.size - 1, _PIECES_AT_ONCE):
+        ends = alphas[lo : lo + _PIECES_AT_ONCE + 1]
+        masks = []
+        h = start + (0.5 * (ends[:-1] + ends[1:]))[:, None] * delta
+        for w, b in zip(weights[:-1], biases[:-1]):  # the skip joins after: no unit sees it
+            z = h @ w + b
+            masks.append(z > 0)
+            h = np.maximum(z, 0.0)
+        weighted = np.diff(ends)[:, None, None] * head  # (M, out, width)
+        grad = weighted
+        for i in range(len(weights) - 2, -1, -1):
+            if i == skip_after:  # grad is ∂out/∂h1 through block 2; add the skip's share
+                grad = grad + weighted
+            grad = grad * masks[i][:, None, :]
+            if i:  # one product for all pieces' rows
+                grad = (grad.reshape(-1, grad.shape[2]) @ weights[i].T).reshape(grad.shape)
+        total += grad.sum(axis=0)
     # The first layer's product is the same for every piece: close it once, after the sum.
-    return grad.sum(axis=0) @ weights[0].T
+    return total @ weights[0].T
+
+
+#: Linear pieces taken through the backward pass at once (a few tens of MB of arrays).
+_PIECES_AT_ONCE = 4096
 
 
 def _forward(weights, biases, skip_after, x):
