@@ -101,18 +101,36 @@ class DirectionRule:
         """
         grasp, end = np.asarray(grasp, float), np.asarray(end, float)
         _check_pair(end, grasp, 2, "grasp/end points")
+        cranial, ventral, lateral = self.parts(end - grasp, next_classes)
+        return cranial & ventral & lateral
+
+    def parts(
+        self, displacement: np.ndarray, next_classes: Sequence[str]
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The rule's three conditions per case: cranial, ventral, lateral.
+
+        Parameters
+        ----------
+        displacement : ndarray, shape (N, 3)
+            End point minus grasp point.
+        next_classes : sequence of str, length N
+
+        Returns
+        -------
+        tuple of three ndarrays of bool, shape (N,)
+        """
+        d = np.asarray(displacement, float)
         classes = np.asarray(next_classes)
-        if classes.shape != (grasp.shape[0],) or not np.isin(classes, CLASSES).all():
+        if classes.shape != (d.shape[0],) or not np.isin(classes, CLASSES).all():
             raise InputError(
-                f"next_classes: expected {grasp.shape[0]} values from {', '.join(CLASSES)}"
+                f"next_classes: expected {d.shape[0]} values from {', '.join(CLASSES)}"
             )
-        d = end - grasp
         lateral_ok = np.where(
             classes == "left",
             d[:, 0] >= self.lateral,
             np.where(classes == "right", d[:, 0] <= -self.lateral, np.abs(d[:, 0]) < self.lateral),
         )
-        return (d[:, 1] >= self.min_cranial) & (d[:, 2] >= self.min_ventral) & lateral_ok
+        return d[:, 1] >= self.min_cranial, d[:, 2] >= self.min_ventral, lateral_ok
 
 
 #: The numbers of :class:`Metrics` besides ``n``, in table order.

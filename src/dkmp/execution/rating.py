@@ -226,25 +226,21 @@ class RatingRule:
         }
         if next_class not in lateral_text:
             raise InputError(f"next_class: expected left, middle or right, got {next_class!r}")
-        lateral_ok = {
-            "left": d[0] >= rule.lateral,
-            "right": d[0] <= -rule.lateral,
-            "middle": abs(d[0]) < rule.lateral,
-        }[next_class]
+        cranial_ok, ventral_ok, lateral_ok = (bool(p[0]) for p in rule.parts(d[None], [next_class]))
         min_tension = self.min_tension(scenario)
         max_force = force_limit * (1.0 + self.force_tolerance_fraction)
         parts = {
             "cranial": RatingPart(
-                bool(d[1] >= rule.min_cranial),
+                cranial_ok,
                 float(d[1]),
                 f"d_y >= {rule.min_cranial * mm:.0f} mm",
             ),
             "ventral": RatingPart(
-                bool(d[2] >= rule.min_ventral),
+                ventral_ok,
                 float(d[2]),
                 f"d_z >= {rule.min_ventral * mm:.0f} mm",
             ),
-            "lateral": RatingPart(bool(lateral_ok), float(d[0]), lateral_text[next_class]),
+            "lateral": RatingPart(lateral_ok, float(d[0]), lateral_text[next_class]),
             "tension": RatingPart(
                 bool(tension >= min_tension),
                 float(tension),
