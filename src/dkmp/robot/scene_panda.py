@@ -71,6 +71,21 @@ class PandaTool:
     def tip_body(self) -> str:
         return self.prefix + "tip"
 
+    def segmentation_id(self, geom_name: str) -> int | None:
+        """The camera's object id of the arm's geoms (``sim.tools.Tool``): its grasper gets
+        the demonstrations' grasper ids (its geoms are named ``prefix + "grasper_tip"`` ...,
+        which the scene's name lookup does not know), so the segmentation shows it as it
+        showed the demonstrations' tool (the landmark proposer finds the grasping point by
+        it); the arm's links are background.  Not one of the arm's: ``None``."""
+        from dkmp.sim.objects import OBJECT_IDS
+
+        if not geom_name.startswith(self.prefix):
+            return None
+        base = geom_name[len(self.prefix) :]
+        if base == "grasper_tip":
+            return OBJECT_IDS["grasper_tip"]
+        return OBJECT_IDS["grasper"] if base.startswith("grasper_") else 0
+
     # -- the sim.tools.Tool protocol ---------------------------------------------------------
 
     def add_to(self, spec: object, position: np.ndarray, looks: dict[str, str]) -> None:
@@ -154,25 +169,4 @@ def panda_scene(spec, config=None, camera=None, tool: PandaTool | None = None):
     config = replace(config or DEFAULT_SCENE_CONFIG, timestep=PANDA_TIMESTEP)
     tool = tool or PandaTool()
     scene = build_scene(spec, config, camera or DEFAULT_CAMERA, tool=tool)
-    _label_tool_geoms(scene, tool.prefix)
     return scene, SimulatedPanda(tool._arm(scene.data), scene)
-
-
-def _label_tool_geoms(scene, prefix: str) -> None:
-    """Give the arm's grasper the segmentation ids of the demonstrations' grasper (its geoms
-    are named ``prefix + "grasper_tip"`` ..., which the scene's name lookup does not know), so
-    the camera's segmentation shows it as it showed the demonstrations' tool (the landmark
-    proposer finds the grasping point by it).  The arm's links stay background."""
-    from dkmp.sim.objects import OBJECT_IDS
-
-    model = scene.model
-    table = scene._seg_table
-    for gid in range(min(model.ngeom, len(table))):
-        name = model.geom(gid).name or ""
-        if not name.startswith(prefix):
-            continue
-        base = name[len(prefix) :]
-        if base == "grasper_tip":
-            table[gid] = OBJECT_IDS["grasper_tip"]
-        elif base.startswith("grasper_"):
-            table[gid] = OBJECT_IDS["grasper"]

@@ -613,12 +613,18 @@ class Scene:
         return np.frombuffer(blob, dtype=np.uint8).copy()
 
 
-def _segmentation_table(model: object) -> np.ndarray:
-    """Object id per geom, from the geom names (:data:`OBJECT_IDS`)."""
+def _segmentation_table(model: object, tool: Tool | None = None) -> np.ndarray:
+    """Object id per geom, from the geom names (:data:`OBJECT_IDS`), the tool's own geoms as
+    its ``segmentation_id`` says (when it has one, see :class:`dkmp.sim.tools.Tool`)."""
     mujoco = _mujoco.load()
+    tool_id = getattr(tool, "segmentation_id", None)
     table = np.zeros(max(model.ngeom, 1), dtype=np.int32)
     for gid in range(model.ngeom):
         name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, gid) or ""
+        own = tool_id(name) if tool_id is not None else None
+        if own is not None:
+            table[gid] = own
+            continue
         base = name.rstrip("0123456789").rstrip("_")
         table[gid] = OBJECT_IDS.get(name, OBJECT_IDS.get(base, 0))
     return table
@@ -692,7 +698,7 @@ def build_scene(
             ]
         ),
         _band_geoms=band,
-        _seg_table=_segmentation_table(model),
+        _seg_table=_segmentation_table(model, tool),
         _organ_geom=np.isin(
             np.arange(model.ngeom), [model.geom("liver_collision").id, model.geom("tray").id]
         ),

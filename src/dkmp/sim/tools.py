@@ -62,6 +62,9 @@ class Tool(Protocol):
     # Optional: ``advance(model, data, n)`` runs ``n`` physics steps itself (a tool with a
     # controller to update between steps, e.g. a robot arm), and ``sync(model, data)`` makes
     # that controller hold the current state after a snapshot was restored.
+    # ``segmentation_id(geom_name)`` gives the camera's object id of one of the tool's own
+    # geoms (``None``: not the tool's, the scene's name lookup decides), for a tool whose geom
+    # names that lookup does not know.
 
 
 class SlideGrasper:
