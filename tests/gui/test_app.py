@@ -74,6 +74,16 @@ def _viewer(app):
     return _Client(_Camera(position, target))
 
 
+def _pick_all_five(app, recorded, client_id=0):
+    """Tab ``client_id`` takes control and clicks the recorded scene's five landmarks; returns
+    its client."""
+    app.controller = client_id
+    client = _viewer(app)
+    for k in range(5):
+        _click_at(app, client_id, client, recorded.demo.landmarks[k])
+    return client
+
+
 def test_a_recorded_scene_is_picked_and_predicted_but_never_executed(
     make_app, recorded, gui_policy, gui_data
 ):
@@ -109,10 +119,7 @@ def test_a_model_that_fails_to_load_is_shown_and_picking_still_works(make_app, r
     assert not app.wait_ready(60)  # the scene loaded, the model did not
     assert app.phase is Phase.PICKING
     assert "could not be loaded" in app.h_title.content and "/nowhere" in app.h_title.content
-    app.controller = 1
-    client = _viewer(app)
-    for k in range(5):
-        _click_at(app, 1, client, recorded.demo.landmarks[k])
+    _pick_all_five(app, recorded, client_id=1)
     assert app.landmarks.complete and app.plan is None
     assert "No prediction" in app.h_prediction.content
     assert read_log(app.log.path)["model"]["error"].startswith("--model /nowhere")
@@ -182,10 +189,7 @@ def test_landmarks_that_fail_validation_are_shown_with_the_message(make_app, rec
 def test_undo_and_reset_withdraw_the_plan(make_app, recorded, gui_policy):
     app = make_app(recorded, lambda: gui_policy)
     assert app.wait_ready(60)
-    app.controller = 0
-    client = _viewer(app)
-    for k in range(5):
-        _click_at(app, 0, client, recorded.demo.landmarks[k])
+    client = _pick_all_five(app, recorded)
     wait_for(lambda: app.plan, 30, "the plan")
     event = SimpleNamespace(client_id=0, client=client)
     app._on_undo(event)
@@ -205,10 +209,7 @@ def test_a_confirmed_plan_cannot_be_changed_and_a_queued_trigger_is_withdrawn(
 
     app = make_app(recorded, lambda: gui_policy)
     assert app.wait_ready(60)
-    app.controller = 0
-    client = _viewer(app)
-    for k in range(5):
-        _click_at(app, 0, client, recorded.demo.landmarks[k])
+    client = _pick_all_five(app, recorded)
     wait_for(lambda: app.plan, 30, "the plan")
     # Confirmed and moving: a drag, a re-pick, undo and reset change nothing.
     grasp = app.landmarks.get("grasp").copy()
@@ -393,10 +394,7 @@ def test_a_failing_proposer_is_shown_and_the_surgeon_picks(make_app, recorded, g
     assert app.landmarks.missing == list(LANDMARK_NAMES) and app.landmarks.active == "start"
     assert "no labels today" in app.h_proposal.content
     assert "click the" in app.message.lower()
-    app.controller = 0
-    client = _viewer(app)
-    for k in range(5):
-        _click_at(app, 0, client, recorded.demo.landmarks[k])
+    _pick_all_five(app, recorded)
     wait_for(lambda: app.plan, 30, "the plan")
     assert any("failed" in e["message"] for e in app.log.data["events"] if e["kind"] == "proposal")
 

@@ -84,6 +84,36 @@ def _click(page: SurgeonPage, name: str, point: np.ndarray) -> np.ndarray:
     return wait_for(landed, STEP_TIMEOUT, f"landmark {name} to be set")
 
 
+def _confirm_and_watch(
+    page: SurgeonPage, report: dict[str, Any], stage: Callable[[str], None], force_shot
+) -> dict[str, Any]:
+    """Confirm the plan, wait for the retraction to end, and record its ``outcome``, whether
+    the page shows it (``outcome_on_page``) and what the log holds (``logged_outcome``);
+    with ``force_shot`` (a path) a screenshot of the force profile and the outcome record.
+    Returns the log's entry of the retraction."""
+    from dkmp.gui.app import Phase
+
+    app = page.app
+    page.press("Confirm")
+    wait_for(lambda: app.phase is Phase.EXECUTED, STEP_TIMEOUT, "the retraction to end")
+    stage("executed")
+    outcome = app.outcome
+    report["outcome"] = outcome.to_dict()
+    _wait_text(page, "Outcome record")
+    report["outcome_on_page"] = outcome.stop_reason in page.text()
+    entry = app.log.retractions[-1]
+    report["logged_outcome"] = entry["outcome"]
+    if force_shot is not None:
+        # The panel scrolled so that the force profile and the outcome record show.
+        page.page.get_by_text("Wrist force against the limit").first.evaluate(
+            "element => element.scrollIntoView({block: 'start'})"
+        )
+        time.sleep(1.0)  # the last frames of the motion
+        page.dismiss_notices()
+        page.screenshot(force_shot)
+    return entry
+
+
 def _pick_again(page: SurgeonPage, name: str) -> None:
     """Press landmark ``name``'s *Pick again* button and wait until the app has made it the
     active one: a click that reaches the server before the button's event is refused ("all
@@ -215,22 +245,7 @@ def tour(app: Any, page: SurgeonPage, shots: Path | None = None) -> dict[str, An
         page.dismiss_notices()
         page.screenshot(shots / "gui-landmarks.png")
     # 5. Confirm and watch.
-    page.press("Confirm")
-    wait_for(lambda: app.phase is Phase.EXECUTED, STEP_TIMEOUT, "the retraction to end")
-    stage("executed")
-    outcome = app.outcome
-    report["outcome"] = outcome.to_dict()
-    _wait_text(page, "Outcome record")
-    report["outcome_on_page"] = outcome.stop_reason in page.text()
-    report["logged_outcome"] = app.log.retractions[-1]["outcome"]
-    if shots is not None:
-        # The panel scrolled so that the force profile and the outcome record show.
-        page.page.get_by_text("Wrist force against the limit").first.evaluate(
-            "element => element.scrollIntoView({block: 'start'})"
-        )
-        time.sleep(1.0)  # the last frames of the motion
-        page.dismiss_notices()
-        page.screenshot(shots / "gui-force.png")
+    _confirm_and_watch(page, report, stage, None if shots is None else shots / "gui-force.png")
     # 6. Cut, and the next step.
     page.press("Cut at the next dissection point")
     wait_for(
@@ -336,23 +351,10 @@ def prefill_tour(
     )
     report["robot_path_error_m"] = _robot_path_error(app, reference)
     report["confirm_enabled"] = confirm_button().is_enabled()
-    page.press("Confirm")
-    wait_for(lambda: app.phase is Phase.EXECUTED, STEP_TIMEOUT, "the retraction to end")
-    stage("executed")
-    outcome = app.outcome
-    report["outcome"] = outcome.to_dict()
-    _wait_text(page, "Outcome record")
-    report["outcome_on_page"] = outcome.stop_reason in page.text()
-    entry = app.log.retractions[-1]
+    entry = _confirm_and_watch(
+        page, report, stage, None if shots is None else shots / "gui-prefill-force.png"
+    )
     report["logged"] = {k: entry.get(k) for k in ("proposal", "corrections", "clicks")}
-    report["logged_outcome"] = entry["outcome"]
-    if shots is not None:
-        page.page.get_by_text("Wrist force against the limit").first.evaluate(
-            "element => element.scrollIntoView({block: 'start'})"
-        )
-        time.sleep(1.0)
-        page.dismiss_notices()
-        page.screenshot(shots / "gui-prefill-force.png")
     if next_step:
         page.press("Cut at the next dissection point")
         wait_for(
