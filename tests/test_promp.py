@@ -209,10 +209,18 @@ def test_em_objective_equals_brute_force_log_posterior(which):
     else:
         trajs, times = _one_sampling_demos(rng, 5, t_len=30)
     recorded, brute = [], []
-    for m in (1, 3):
-        params = ProMP(max_iter=m, tol=0.0).fit(trajs, times)
+    # Plain EM, so that a fit with max_iter=m + 1 records the objective at the m-th iterate.
+    fits = [ProMP(max_iter=m, tol=0.0, acceleration=None).fit(trajs, times) for m in (1, 3)]
+    if which == "whitened":
+        # SQUAREM records the objective at the parameters it returns.
+        fits.append(ProMP().fit(trajs, times))
+    for params in fits:
         assert (params.n_groups_ > 1) == (which == "grouped")
-        recorded.append(ProMP(max_iter=m + 1, tol=0.0).fit(trajs, times).objective_[m])
+        if params.acceleration is None:
+            again = ProMP(max_iter=params.n_iter_ + 1, tol=0.0, acceleration=None)
+            recorded.append(again.fit(trajs, times).objective_[params.n_iter_])
+        else:
+            recorded.append(params.objective_[-1])
         k = params.n_weights
         loglik = 0.0
         for y, t in zip(trajs, times):
@@ -224,8 +232,9 @@ def test_em_objective_equals_brute_force_log_posterior(which):
         a0 = 0.5 * params.prior_noise_count
         prior_noise = invgamma(a0, scale=a0 * params.prior_noise_var_)
         brute.append(loglik + prior_cov.logpdf(params.cov_) + prior_noise.logpdf(params.noise_var_))
-    assert recorded[1] - recorded[0] == pytest.approx(brute[1] - brute[0], rel=1e-7, abs=1e-6)
-    assert recorded[1] > recorded[0]
+    for i in range(1, len(fits)):
+        assert recorded[i] - recorded[0] == pytest.approx(brute[i] - brute[0], rel=1e-7, abs=1e-6)
+        assert recorded[i] > recorded[0]
 
 
 def test_save_load_promp_without_pickle(tmp_path):
@@ -347,13 +356,13 @@ def _one_sampling_demos(rng, n_demos, t_len=60, n_dims=3):
 @pytest.mark.parametrize(("n_demos", "n_dims", "max_iter"), [(6, 2, 100), (40, 3, 100), (5, 3, 3)])
 @pytest.mark.filterwarnings("ignore::dkmp.errors.ConvergenceWarning")
 def test_whitened_em_equals_grouped_em(monkeypatch, n_demos, n_dims, max_iter):
-    """One sampling takes the whitened EM path; its iterates are those of the general, grouped
-    path (forced here by refusing the whitening) to rounding."""
+    """One sampling takes the whitened EM path; without acceleration its iterates are those of
+    the general, grouped path (forced here by refusing the whitening) to rounding."""
     import dkmp.promp as promp_module
 
     rng = np.random.default_rng(20 + n_demos)
     trajs, times = _one_sampling_demos(rng, n_demos, n_dims=n_dims)
-    fast = ProMP(n_dims=n_dims, max_iter=max_iter).fit(trajs, times)
+    fast = ProMP(n_dims=n_dims, max_iter=max_iter, acceleration=None).fit(trajs, times)
     assert fast.n_groups_ == 1
     calls = []
     real = promp_module._em_grouped
@@ -395,3 +404,110 @@ def test_values_too_large_or_not_finite_are_named():
         ProMP().fit(trajs)
     with pytest.raises(InputError, match="too large"):
         ProMP().fit([1e200 * np.ones((20, 3))] * 3)
+
+
+@pytest.mark.parametrize(("n_demos", "n_dims"), [(6, 2), (40, 3)])
+def test_squarem_reaches_the_plain_em_optimum_in_fewer_steps(n_demos, n_dims):
+    """One sampling: SQUAREM (the default) never lowers the objective, stops at an objective
+    no lower than plain EM's, and converges to plain EM's MAP estimate in far fewer steps."""
+    rng = np.random.default_rng(40 + n_demos)
+    trajs, times = _one_sampling_demos(rng, n_demos, n_dims=n_dims)
+    fast = ProMP(n_dims=n_dims).fit(trajs, times)
+    plain = ProMP(n_dims=n_dims, acceleration=None).fit(trajs, times)
+    assert fast.converged_ and plain.converged_
+    assert np.all(np.diff(fast.objective_) >= 0)
+    assert fast.objective_[-1] >= plain.objective_[-1]
+    assert 0 <= fast.final_change_ < fast.tol
+    tight = {"n_dims": n_dims, "tol": 1e-11, "max_iter": 20_000}
+    best_fast = ProMP(**tight).fit(trajs, times)
+    best_plain = ProMP(**tight, acceleration=None).fit(trajs, times)
+    assert best_fast.converged_ and best_plain.converged_
+    assert best_fast.n_iter_ < best_plain.n_iter_ / 3
+    z = np.linspace(0, 1, 50)
+    a, b = best_fast.distribution, best_plain.distribution
+    scale = np.abs(b.mean_trajectory(z)).max()
+    # Plain EM crawls along the slow directions, so even at this tol it is a little short of
+    # the optimum: agreement to 1e-4 of the movement's size.
+    np.testing.assert_allclose(a.mean_trajectory(z), b.mean_trajectory(z), atol=1e-4 * scale)
+    np.testing.assert_allclose(
+        a.covariance_trajectory(z),
+        b.covariance_trajectory(z),
+        atol=1e-3 * np.abs(b.covariance_trajectory(z)).max(),
+    )
+    assert best_fast.noise_var_ == pytest.approx(best_plain.noise_var_, rel=1e-3)
+
+
+def _toy_evaluate(target: np.ndarray, rate: float, valid=lambda x: True):
+    """A linear EM-like map ``F(x) = target + rate (x − target)`` with the objective
+    ``−|x − target|²``, which it never decreases; ``valid`` marks the allowed region."""
+    calls = []
+
+    def evaluate(theta, strict, objective=True):
+        (x,) = theta
+        calls.append(x.copy())
+        if not valid(x):
+            if strict:
+                raise AssertionError(f"strict evaluation of an invalid point {x}")
+            return None
+        return -float(np.sum((x - target) ** 2)), (target + rate * (x - target),)
+
+    return evaluate, calls
+
+
+def test_squarem_extrapolates_a_slow_fixed_point_iteration():
+    from dkmp.promp import _plain_em, _squarem
+
+    target = np.array([1.0, -2.0])
+    evaluate, calls = _toy_evaluate(target, 0.95)
+    theta, objective, converged, steps, change = _squarem(evaluate, (np.zeros(2),), 1.0, 200, 1e-12)
+    assert converged and steps == len(calls) and 0 <= change < 1e-12
+    assert np.all(np.diff(objective) >= 0)
+    np.testing.assert_allclose(theta[0], target, atol=1e-6)
+    evaluate, plain_calls = _toy_evaluate(target, 0.95)
+    _, _, plain_converged = _plain_em(evaluate, (np.zeros(2),), 1.0, 2000, 1e-12)
+    assert plain_converged and steps < len(plain_calls) / 5
+
+
+def test_squarem_falls_back_to_em_where_extrapolation_leaves_the_valid_region():
+    """An extrapolated point outside the parameters' domain (a covariance that is not
+    positive definite, a negative noise) is rejected, not raised: the cycle keeps plain EM.
+    Here the first three extrapolations are declared invalid."""
+    from dkmp.promp import _squarem
+
+    target, rate = np.array([1.0, -2.0]), 0.95
+    produced = [np.zeros(2)]  # the start and every F(x): the points plain EM visits
+    rejected = []
+
+    def evaluate(theta, strict, objective=True):
+        (x,) = theta
+        extrapolated = not any(np.array_equal(x, p) for p in produced)
+        if extrapolated and len(rejected) < 3:
+            assert not strict, "an extrapolated point must be evaluated leniently"
+            rejected.append(x.copy())
+            return None
+        nxt = target + rate * (x - target)
+        produced.append(nxt)
+        return -float(np.sum((x - target) ** 2)), (nxt,)
+
+    theta, objective, converged, steps, _ = _squarem(evaluate, (np.zeros(2),), 1.0, 500, 1e-14)
+    assert len(rejected) == 3 and converged and np.all(np.diff(objective) >= 0)
+    np.testing.assert_allclose(theta[0], target, atol=1e-6)
+
+
+@pytest.mark.parametrize("max_iter", [1, 2, 3, 4, 7])
+def test_squarem_spends_exactly_max_iter_steps_when_not_converging(max_iter):
+    from dkmp.promp import _squarem
+
+    evaluate, calls = _toy_evaluate(np.array([5.0, 1.0]), 0.999)
+    _, objective, converged, steps, _ = _squarem(evaluate, (np.zeros(2),), 1.0, max_iter, 0.0)
+    assert not converged and steps == len(calls) == max_iter
+    assert np.all(np.diff(objective) >= 0)
+
+
+def test_acceleration_is_checked_and_saved():
+    from dkmp.errors import InputError
+
+    with pytest.raises(InputError, match="acceleration"):
+        ProMP(acceleration="aitken")
+    assert ProMP(acceleration=None).get_params()["acceleration"] is None
+    assert ProMP().get_params()["acceleration"] == "squarem"

@@ -18,7 +18,7 @@ from __future__ import annotations
 import functools
 import math
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -236,6 +236,10 @@ class WeightDistribution:
 #: (one Gram matrix): equally spaced demonstrations of different durations map to phases that
 #: differ by rounding only (about 1e-16).
 PHASE_TOLERANCE = 1e-9
+
+#: EM accelerations ``ProMP(acceleration=...)`` accepts: ``"squarem"`` (Varadhan & Roland
+#: 2008, for one sampling) or ``None`` (plain EM).
+ACCELERATIONS = ("squarem", None)
 
 
 def _is_real(value: object) -> bool:
@@ -595,6 +599,11 @@ def _initial_parameters(
     return _EMStart(mean, 0.5 * (cov + cov.T), priors.noise(resid, n_obs))
 
 
+def _last_change(objective: list[float], n_obs: float) -> float:
+    """The last iteration's improvement of the objective, per scalar observation."""
+    return (objective[-1] - objective[-2]) / n_obs if len(objective) > 1 else float("inf")
+
+
 def _converged(objective: list[float], n_obs: float, tol: float) -> bool:
     """EM's stopping rule: the last iteration improved by less than ``tol`` nats per scalar
     observation."""
@@ -700,20 +709,12 @@ def _whitening(gram: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
     return chol, chol_inv
 
 
-def _em_whitened(
-    priors: _MAPPriors,
-    whitening: tuple[np.ndarray, np.ndarray],
-    n_dims: int,
-    p: np.ndarray,
-    s: np.ndarray,
-    yy: float,
-    n_g: np.ndarray,
-    obs_per_demo: np.ndarray,
-    start: _EMStart,
-    max_iter: int,
-    tol: float,
-) -> _EMResult:
-    """The iterations of :func:`_em_grouped` for one sampling group, in whitened weights.
+#: A parameter iterate of the whitened EM: (mean μ̃ (K,), covariance Σ̃ (K, K), noise σ²).
+_Theta = tuple[np.ndarray, np.ndarray, float]
+
+
+class _WhitenedEM:
+    """The EM of :func:`_em_grouped` for one sampling group, in whitened weights.
 
     With ``B = I_D ⊗ ΦᵀΦ = R Rᵀ`` (``R = I_D ⊗ L``, ``whitening = (L, L⁻¹)``) the weights
     ``v = Rᵀ w`` see the orthonormal basis ``Φ R⁻ᵀ``: a demonstration's projection
@@ -721,85 +722,211 @@ def _em_whitened(
     and the rest of ``ỹ_i`` is noise alone.  Then the posterior covariance is
     ``Ã = σ² (I − σ² M⁻¹)``, the posterior mean ``m̃_i = μ̃ + (I − σ² M⁻¹)(p̃_i − μ̃)``, and
     the M-step and the marginal likelihood need one Cholesky factor of ``M`` and one of ``Σ̃``
-    (for the prior) per iteration, with the centred scatter ``S_c`` of the ``p̃_i`` computed
-    once.  The iterates are those of :func:`_em_grouped` mapped by ``v = Rᵀ w`` (the prior
-    maps to ``ψ̃₀ = Rᵀ ψ₀ R``), up to rounding: a test holds the two to each other.
+    (for the prior) per step, with the centred scatter ``S_c`` of the ``p̃_i`` computed once.
+    The EM map is that of :func:`_em_grouped` under ``v = Rᵀ w`` (the prior maps to
+    ``ψ̃₀ = Rᵀ ψ₀ R``), up to rounding: a test holds the two paths to each other.
     """
-    lapack = _lapack()
-    potrf, trtri = lapack.dpotrf, lapack.dtrtri
-    k = priors.n_weights
-    n = float(n_g[0])
-    n_obs = n * float(obs_per_demo[0])
-    chol_gram, chol_gram_inv = whitening
-    nb = chol_gram.shape[0]
-    r, r_inv = np.zeros((k, k)), np.zeros((k, k))
-    for d in range(n_dims):  # the block diagonals I_D ⊗ L and I_D ⊗ L⁻¹
-        r[d * nb : (d + 1) * nb, d * nb : (d + 1) * nb] = chol_gram
-        r_inv[d * nb : (d + 1) * nb, d * nb : (d + 1) * nb] = chol_gram_inv
-    r_t = np.ascontiguousarray(r.T)
-    logdet_b = n_dims * 2.0 * float(np.log(chol_gram.diagonal()).sum())
-    p_bar = r_inv @ p / n  # mean of the p̃_i
-    s_t = r_inv @ s @ r_inv.T  # Σ p̃_i p̃_iᵀ
-    s_c = s_t - n * np.outer(p_bar, p_bar)
-    resid_perp = yy - float(np.trace(s_t))  # Σ |ỹ_i|² − |p̃_i|²: the part Φ cannot fit
-    perp_obs = n_obs - n * k
-    const = n_obs * _LOG_2PI
-    psi = priors.psi_scale * (r_t @ r)
-    mu = r_t @ start.mean
-    sig = r_t @ start.cov @ r
-    noise = start.noise
-    objective: list[float] = []
-    converged = False
-    for _ in range(max_iter):
+
+    def __init__(
+        self,
+        priors: _MAPPriors,
+        whitening: tuple[np.ndarray, np.ndarray],
+        n_dims: int,
+        p: np.ndarray,
+        s: np.ndarray,
+        yy: float,
+        n_demos: float,
+        obs_per_demo: float,
+    ) -> None:
+        k = priors.n_weights
+        n = n_demos
+        chol_gram, chol_gram_inv = whitening
+        nb = chol_gram.shape[0]
+        self.priors = priors
+        self.k = k
+        self.n = n
+        self.n_obs = n * obs_per_demo
+        self.r, self.r_inv = np.zeros((k, k)), np.zeros((k, k))
+        for d in range(n_dims):  # the block diagonals I_D ⊗ L and I_D ⊗ L⁻¹
+            self.r[d * nb : (d + 1) * nb, d * nb : (d + 1) * nb] = chol_gram
+            self.r_inv[d * nb : (d + 1) * nb, d * nb : (d + 1) * nb] = chol_gram_inv
+        self.r_t = np.ascontiguousarray(self.r.T)
+        self.logdet_b = n_dims * 2.0 * float(np.log(chol_gram.diagonal()).sum())
+        self.p_bar = self.r_inv @ p / n  # mean of the p̃_i
+        s_t = self.r_inv @ s @ self.r_inv.T  # Σ p̃_i p̃_iᵀ
+        self.s_c = s_t - n * np.outer(self.p_bar, self.p_bar)
+        self.resid_perp = yy - float(np.trace(s_t))  # Σ |ỹ_i|² − |p̃_i|²: what Φ cannot fit
+        self.perp_obs = self.n_obs - n * k
+        self.const = self.n_obs * _LOG_2PI
+        self.psi = priors.psi_scale * (self.r_t @ self.r)
+        lapack = _lapack()
+        self.potrf, self.trtri, self.trtrs = lapack.dpotrf, lapack.dtrtri, lapack.dtrtrs
+
+    def whiten(self, start: _EMStart) -> _Theta:
+        return self.r_t @ start.mean, self.r_t @ start.cov @ self.r, start.noise
+
+    def unwhiten(self, theta: _Theta) -> tuple[np.ndarray, np.ndarray, float]:
+        mu, sig, noise = theta
+        cov = self.r_inv.T @ (0.5 * (sig + sig.T)) @ self.r_inv
+        return self.r_inv.T @ mu, 0.5 * (cov + cov.T), noise
+
+    def evaluate(
+        self, theta: _Theta, strict: bool, objective: bool = True
+    ) -> tuple[float, _Theta] | None:
+        """The objective at ``theta`` (NaN when not ``objective``) and the EM update of
+        ``theta``.
+
+        A ``theta`` that is no valid parameter (``Σ̃`` or ``M`` not positive definite, or
+        ``σ² ≤ 0``, as an extrapolated iterate may be) raises :class:`InputError` when
+        ``strict``, else gives ``None``; without ``objective``, only ``M`` and ``σ²`` are
+        checked (the update needs no more).
+        """
+        mu, sig, noise = theta
+        k, n = self.k, self.n
         m = sig.copy()
         m.ravel()[:: k + 1] += noise  # M = Σ̃ + σ² I (a view of the diagonal)
-        chol_m, info_m = potrf(m, lower=1, clean=1)
-        chol_s, info_s = potrf(sig, lower=1, clean=1)
-        if info_s != 0 or info_m != 0:
+        chol_m, info_m = self.potrf(m, lower=1, clean=1, overwrite_a=1)
+        chol_s, info_s = self.potrf(sig, lower=1, clean=1) if objective else (None, 0)
+        if info_s != 0 or info_m != 0 or not noise > 0:
+            if not strict:
+                return None
             what = "the weight covariance" if info_s != 0 else "a posterior precision"
             raise InputError(
                 f"{what} is not positive definite (EM lost precision: are the demonstrations "
                 "degenerate, e.g. all identical?)"
             )
-        # Zero upper triangles (``clean``) stay zero in the triangular inverses.
-        m_inv_half, _ = trtri(chol_m, lower=1)
-        m_inv = m_inv_half.T @ m_inv_half
-        s_inv_half, _ = trtri(chol_s, lower=1)
-        x = s_inv_half @ r_t  # tr(Σ_w⁻¹) = tr(R Σ̃⁻¹ Rᵀ) = |L_Σ̃⁻¹ Rᵀ|²_F
-        dev = p_bar - mu
-        m_dev = m_inv @ dev
-        y = m_inv @ s_c
-        quad = float(y.trace()) + n * float(dev @ m_dev)  # Σ_i (p̃_i − μ̃)ᵀ M⁻¹ (p̃_i − μ̃)
         logdet_m = 2.0 * float(np.log(chol_m.diagonal()).sum())
-        logdet_cov = 2.0 * float(np.log(chol_s.diagonal()).sum()) - logdet_b  # log |Σ_w|
-        loglik = -0.5 * (
-            const + n * logdet_m + quad + perp_obs * math.log(noise) + resid_perp / noise
-        )
-        trace_psi = priors.psi_scale * float(np.vdot(x, x))
-        objective.append(loglik + priors.log_prior(logdet_cov, trace_psi, noise))
-        if _converged(objective, n_obs, tol):
-            converged = True
-            break
+        # Zero upper triangles (``clean``) stay zero in the triangular inverse W = L_M⁻¹.
+        w_m, _ = self.trtri(chol_m, lower=1, overwrite_c=1)
+        m_inv = w_m.T.dot(w_m)
+        s_c = self.s_c
+        dev = self.p_bar - mu
+        m_dev = m_inv.dot(dev)
+        y = m_inv.dot(s_c)
+        priors = self.priors
+        value = math.nan
+        if objective:
+            quad = float(np.vdot(m_inv, s_c)) + n * float(dev.dot(m_dev))  # Σ_i |p̃_i − μ̃|²_M⁻¹
+            loglik = -0.5 * (
+                self.const
+                + n * logdet_m
+                + quad
+                + self.perp_obs * math.log(noise)
+                + self.resid_perp / noise
+            )
+            logdet_cov = 2.0 * float(np.log(chol_s.diagonal()).sum()) - self.logdet_b  # log|Σ_w|
+            # tr(Σ_w⁻¹) = tr(R Σ̃⁻¹ Rᵀ) = |L_Σ̃⁻¹ Rᵀ|²_F
+            x, _ = self.trtrs(chol_s, self.r_t, lower=1)
+            trace_psi = priors.psi_scale * float(np.vdot(x, x))
+            value = loglik + priors.log_prior(logdet_cov, trace_psi, noise)
 
         # M-step with the gain Γ = Σ̃ M⁻¹ = I − σ² M⁻¹:  Σ_i m̃_i = n (μ̃ + Γ (p̄ − μ̃)), the
-        # scatter of the m̃_i is Γ S_c Γ, and E|ỹ_i − Φ w_i|² sums to the unfitted part plus
+        # scatter of the m̃_i is Γ S_c Γ, the posterior covariance Ã = σ² Γ (trace
+        # k σ² − σ⁴ |W|²_F), and E|ỹ_i − Φ w_i|² sums to the unfitted part plus
         # σ⁴ tr(M⁻² Σ (p̃_i − μ̃)(p̃_i − μ̃)ᵀ) plus n tr Ã.
-        post = m_inv * -(noise * noise)
-        post.ravel()[:: k + 1] += noise  # Ã = σ² Γ
-        mu = p_bar - noise * m_dev  # μ̃ + Γ (p̄ − μ̃)
-        g_s = s_c - noise * y  # Γ S_c
+        sq = noise * noise
+        new_mu = self.p_bar - noise * m_dev  # μ̃ + Γ (p̄ − μ̃)
         sse = (
-            resid_perp
-            + noise * noise * (float(np.vdot(m_inv, y)) + n * float(m_dev @ m_dev))
-            + n * float(post.trace())
+            self.resid_perp
+            + sq * (float(np.vdot(m_inv, y)) + n * float(m_dev.dot(m_dev)))
+            + n * (k * noise - sq * float(np.vdot(w_m, w_m)))
         )
-        # Only the lower triangle of Σ̃ is read (by potrf) until the end, where it is
-        # symmetrized: no need to symmetrize each iterate.
-        sig = priors.covariance(psi, g_s - noise * (g_s @ m_inv) + n * post, n)
-        noise = priors.noise(sse, n_obs)
-    mean = r_inv.T @ mu
-    cov = r_inv.T @ (0.5 * (sig + sig.T)) @ r_inv
-    return mean, 0.5 * (cov + cov.T), noise, objective, converged
+        # Γ S_c Γ + n Ã = (Γ S_c + n σ² I) Γ, and Γ S_c = S_c − σ² M⁻¹ S_c.
+        h = s_c - noise * y
+        h.ravel()[:: k + 1] += n * noise
+        # Only the lower triangle of Σ̃ is read (by potrf) until ``unwhiten`` symmetrizes it.
+        new_sig = priors.covariance(self.psi, h - noise * h.dot(m_inv), n)
+        return value, (new_mu, new_sig, priors.noise(sse, self.n_obs))
+
+
+def _plain_em(
+    evaluate: Callable[[Any, bool], tuple[float, Any] | None],
+    theta: Any,
+    n_obs: float,
+    max_iter: int,
+    tol: float,
+) -> tuple[Any, list[float], bool]:
+    """EM iterations ``θ ← F(θ)`` until :func:`_converged`; returns the last iterate, the
+    objective at every iterate, and whether ``tol`` stopped it."""
+    objective: list[float] = []
+    for _ in range(max_iter):
+        value, update = evaluate(theta, True)
+        objective.append(value)
+        if _converged(objective, n_obs, tol):
+            return theta, objective, True
+        theta = update
+    return theta, objective, False
+
+
+def _squarem(
+    evaluate: Callable[..., tuple[float, Any] | None],
+    theta: Any,
+    n_obs: float,
+    max_iter: int,
+    tol: float,
+) -> tuple[Any, list[float], bool, int, float]:
+    """EM accelerated by SQUAREM (Varadhan & Roland 2008, scheme S3, with the adaptive step
+    bound and the monotonicity safeguard of their R package).
+
+    A cycle takes two EM steps ``θ₁ = F(θ₀)``, ``θ₂ = F(θ₁)``, extrapolates along
+    ``r = θ₁ − θ₀`` and ``v = θ₂ − 2θ₁ + θ₀`` to ``θ′ = θ₀ + 2αr + α²v`` with
+    ``α = |r| / |v|`` clipped to ``[1, α_max]``, and keeps ``F(θ′)`` if it is a valid parameter
+    whose objective is not below that of ``θ₀``; otherwise it falls back to ``θ₂`` (plain EM,
+    which never decreases the objective), and ``α_max`` shrinks fourfold if the step had used
+    it.  ``α_max`` starts at 1 and grows fourfold whenever a cycle's ``α`` reached it.  ``θ`` is
+    a tuple of arrays and floats; ``evaluate(θ, strict, objective=True)`` gives the objective
+    at ``θ`` (needed unless ``objective`` is false) and ``F(θ)``, or ``None`` for an invalid
+    ``θ`` when not ``strict``.
+
+    The stopping rule is plain EM's (:func:`_converged`): every cycle starts with an EM step,
+    and when that step improves the objective by less than ``tol`` nats per scalar observation
+    the iteration stops at its result.
+
+    Returns
+    -------
+    theta, objective (at the start and after every cycle), converged, steps (``evaluate``
+    calls: ``max_iter`` unless converged first), final change (the last first-step
+    improvement, per observation).
+    """
+    value, t1 = evaluate(theta, True)
+    objective, steps, alpha_max, change = [value], 1, 1.0, float("inf")
+    while steps < max_iter:
+        value_1, t2 = evaluate(t1, True)
+        steps += 1
+        change = (value_1 - value) / n_obs
+        if change < tol or steps == max_iter:  # converged, or no budget left for a cycle
+            objective.append(value_1)
+            return t1, objective, change < tol, steps, change
+        r = [a - b for a, b in zip(t1, theta)]
+        v = [a - 2.0 * b + c for a, b, c in zip(t2, t1, theta)]
+        r_norm = math.sqrt(sum(float(np.vdot(x, x)) for x in r))
+        v_norm = math.sqrt(sum(float(np.vdot(x, x)) for x in v))
+        alpha = min(alpha_max, max(1.0, r_norm / v_norm)) if v_norm > 0 else 1.0
+        accepted = None
+        if alpha > 1.0 and steps + 3 <= max_iter:  # θ′, F(θ′), and θ₂ if rejected
+            trial = tuple(
+                a + (2.0 * alpha) * b + (alpha * alpha) * c for a, b, c in zip(theta, r, v)
+            )
+            out = evaluate(trial, False, False)  # its F only: no objective needed
+            steps += 1
+            if out is not None:
+                stabilized = out[1]
+                out = evaluate(stabilized, False)
+                steps += 1
+                if out is not None and out[0] >= value:
+                    accepted = stabilized, out
+            if accepted is None:
+                if alpha == alpha_max:
+                    alpha_max = max(1.0, alpha_max / 4.0)
+                alpha = 1.0
+        if alpha == alpha_max:
+            alpha_max *= 4.0
+        if accepted is None:  # plain EM: θ₂
+            accepted = t2, evaluate(t2, True)
+            steps += 1
+        theta, (value, t1) = accepted
+        objective.append(value)
+    return theta, objective, False, steps, change
 
 
 # ---------------------------------------------------------------------------------------------
@@ -824,7 +951,7 @@ class ProMP:
     width : float or None
         Basis width, see :class:`NormalizedGaussianBasis`.
     max_iter : int
-        Largest number of EM iterations.
+        Largest number of EM steps.
     tol : float
         Stop when the objective improves by less than ``tol`` nats per scalar observation in
         one iteration (scale-free, like scikit-learn's per-sample criterion for mixtures).  A fit
@@ -843,6 +970,14 @@ class ProMP:
         (0.1 mm)² for the same data).
     prior_noise_count : float
         How many observations that guess is worth (inverse-gamma prior).
+    acceleration : {"squarem", None}
+        ``"squarem"`` (default): when all demonstrations share one sampling, EM is accelerated
+        by SQUAREM [3]_, which extrapolates along the last two EM steps and keeps the result
+        only if it does not lower the objective.  EM on few demonstrations crawls along weakly
+        determined directions of ``Σ_w``; SQUAREM needs about half the steps to stop and stops
+        nearer the optimum.  The stopping rule is the same (an EM step gaining less than
+        ``tol``).  Demonstrations of several samplings run plain EM either way (its iterates,
+        and so every model trained on exact times, are unchanged).  ``None``: plain EM.
 
     Attributes
     ----------
@@ -851,11 +986,13 @@ class ProMP:
     noise_var_ : float
     data_var_ : float
         ``s²`` of the demonstrations the ProMP was fitted on (their units squared).
-    objective_ : ndarray, shape (n_iter_,)
+    objective_ : ndarray, shape (n_iterates,)
         Log-likelihood of the demonstrations plus the log prior (without normalising
-        constants) at every EM iterate, in the data's units; EM never decreases it.
+        constants) at every EM iterate (with SQUAREM: the start and the iterate kept by each
+        cycle), in the data's units; it never decreases.
     n_iter_ : int
-        EM iterations run.
+        EM steps computed (E-step, objective, M-step), extrapolated ones included; at most
+        ``max_iter``.
     converged_ : bool
         Whether EM stopped by ``tol`` before ``max_iter``.
     final_change_ : float
@@ -870,6 +1007,9 @@ class ProMP:
     .. [2] Gomez-Gonzalez, S., Neumann, G., Schölkopf, B., Peters, J. (2016). Using
        probabilistic movement primitives for striking movements. IEEE-RAS Humanoids
        (paper ref. [28]): the EM algorithm with an inverse-Wishart prior.
+    .. [3] Varadhan, R., Roland, C. (2008). Simple and globally convergent methods for
+       accelerating the convergence of any EM algorithm. Scandinavian Journal of Statistics
+       35(2), 335-353.
     """
 
     def __init__(
@@ -884,7 +1024,12 @@ class ProMP:
         prior_dof: float | None = None,
         prior_noise_scale: float = 2e-5,
         prior_noise_count: float = 1.0,
+        acceleration: str | None = "squarem",
     ) -> None:
+        if acceleration not in ACCELERATIONS:
+            raise InputError(
+                f"acceleration: expected one of {list(ACCELERATIONS)}, got {acceleration!r}"
+            )
         if not isinstance(n_dims, int | np.integer) or n_dims < 1:
             raise InputError(f"n_dims: expected a positive integer, got {n_dims!r}")
         if not isinstance(max_iter, int | np.integer) or max_iter < 1:
@@ -909,6 +1054,7 @@ class ProMP:
         self.prior_dof = float(k + 2 if prior_dof is None else prior_dof)
         self.prior_noise_scale = float(prior_noise_scale)
         self.prior_noise_count = float(prior_noise_count)
+        self.acceleration = acceleration
 
     # -- parameters ---------------------------------------------------------------------------
 
@@ -941,6 +1087,7 @@ class ProMP:
             "prior_dof": self.prior_dof,
             "prior_noise_scale": self.prior_noise_scale,
             "prior_noise_count": self.prior_noise_count,
+            "acceleration": self.acceleration,
         }
 
     def get_state(self) -> dict[str, np.ndarray]:
@@ -1067,9 +1214,10 @@ class ProMP:
         an iteration costs the same for 6 or 6000 demonstrations of one sampling.  The
         objective (``objective_``) is evaluated in closed form with the Woodbury identity.
         When all demonstrations share one sampling (equal sampling, or ``n_phases``), the
-        same iterations run in whitened weights, where the basis is orthonormal and an
-        iteration needs two 30 × 30 Cholesky factors (see ``_em_whitened``); the results are
-        those of the general path to rounding.
+        same EM runs in whitened weights, where the basis is orthonormal and a step needs two
+        30 × 30 Cholesky factors (see ``_WhitenedEM``): without acceleration its iterates are
+        those of the general path to rounding; with SQUAREM (the default) it stops in fewer
+        steps, nearer the optimum (see ``acceleration``).
 
         Parameters
         ----------
@@ -1110,14 +1258,40 @@ class ProMP:
         start = _initial_parameters(priors, big_g, p_sum, s_sum, stats.yy, n_g, n_obs)
         whitening = _whitening(stats.gram[0]) if n_g.size == 1 else None
         if whitening is not None:
-            em = _em_whitened
-            data = (whitening, self.n_dims, p_sum[0], s_sum[0], float(stats.yy[0]))
+            em = _WhitenedEM(
+                priors,
+                whitening,
+                self.n_dims,
+                p_sum[0],
+                s_sum[0],
+                float(stats.yy[0]),
+                float(n_g[0]),
+                float(stats.obs_per_demo[0]),
+            )
+            if self.acceleration == "squarem":
+                theta, objective, converged, n_iter, change = _squarem(
+                    em.evaluate, em.whiten(start), n_obs, self.max_iter, self.tol
+                )
+            else:
+                theta, objective, converged = _plain_em(
+                    em.evaluate, em.whiten(start), n_obs, self.max_iter, self.tol
+                )
+                n_iter, change = len(objective), _last_change(objective, n_obs)
+            mean, cov, noise = em.unwhiten(theta)
         else:
-            em = _em_grouped
-            data = (big_g, p_sum, s_sum, stats.yy)
-        mean, cov, noise, objective, converged = em(
-            priors, *data, n_g, stats.obs_per_demo, start, self.max_iter, self.tol
-        )
+            mean, cov, noise, objective, converged = _em_grouped(
+                priors,
+                big_g,
+                p_sum,
+                s_sum,
+                stats.yy,
+                n_g,
+                stats.obs_per_demo,
+                start,
+                self.max_iter,
+                self.tol,
+            )
+            n_iter, change = len(objective), _last_change(objective, n_obs)
         dof_term = priors.dof_term
         a0 = priors.a0
 
@@ -1134,11 +1308,9 @@ class ProMP:
         # constant): −n_obs log s for the likelihood, and the priors' terms in log s.
         shift = -np.log(s) * (n_obs + dof_term * k + 2 * (a0 + 1))
         self.objective_ = np.asarray(objective) + shift
-        self.n_iter_ = len(objective)
+        self.n_iter_ = n_iter
         self.converged_ = converged
-        self.final_change_ = (
-            float((objective[-1] - objective[-2]) / n_obs) if len(objective) > 1 else float("inf")
-        )
+        self.final_change_ = float(change)
         self.n_groups_ = int(n_g.size)
         if not converged:
             warnings.warn(
