@@ -137,7 +137,7 @@ def _fit_rows(MPProMP, rng) -> list[Row]:
         def ours(n_dims=n_dims, trajs=trajs, times=times):
             ProMP(n_dims=n_dims).fit(trajs, times)
 
-        note = f"{fitted.n_iter_} iterations, {fitted.n_groups_} sampling group(s)"
+        note = f"{fitted.n_iter_} EM steps, {fitted.n_groups_} sampling group(s)"
         if MPProMP is None:
             rows.append(Row(what, median_seconds(ours, repeats=15), goal=f">= {goal}x peer"))
             continue
