@@ -464,7 +464,7 @@ def test_squarem_extrapolates_a_slow_fixed_point_iteration():
     assert np.all(np.diff(objective) >= 0)
     np.testing.assert_allclose(theta[0], target, atol=1e-6)
     evaluate, plain_calls = _toy_evaluate(target, 0.95)
-    _, _, plain_converged = _plain_em(evaluate, (np.zeros(2),), 1.0, 2000, 1e-12)
+    _, _, plain_converged, *_ = _plain_em(evaluate, (np.zeros(2),), 1.0, 2000, 1e-12)
     assert plain_converged and steps < len(plain_calls) / 5
 
 

@@ -607,7 +607,7 @@ def _last_change(objective: list[float], n_obs: float) -> float:
 def _converged(objective: list[float], n_obs: float, tol: float) -> bool:
     """EM's stopping rule: the last iteration improved by less than ``tol`` nats per scalar
     observation."""
-    return len(objective) > 1 and (objective[-1] - objective[-2]) / n_obs < tol
+    return _last_change(objective, n_obs) < tol
 
 
 def _em_grouped(
@@ -845,17 +845,20 @@ def _plain_em(
     n_obs: float,
     max_iter: int,
     tol: float,
-) -> tuple[Any, list[float], bool]:
-    """EM iterations ``θ ← F(θ)`` until :func:`_converged`; returns the last iterate, the
-    objective at every iterate, and whether ``tol`` stopped it."""
+) -> tuple[Any, list[float], bool, int, float]:
+    """EM iterations ``θ ← F(θ)`` until :func:`_converged`; returns what :func:`_squarem`
+    does: the last iterate, the objective at every iterate, whether ``tol`` stopped it, the
+    steps and the last change."""
     objective: list[float] = []
     for _ in range(max_iter):
         value, update = evaluate(theta, True)
         objective.append(value)
         if _converged(objective, n_obs, tol):
-            return theta, objective, True
+            break
         theta = update
-    return theta, objective, False
+    else:
+        return theta, objective, False, len(objective), _last_change(objective, n_obs)
+    return theta, objective, True, len(objective), _last_change(objective, n_obs)
 
 
 def _squarem(
@@ -1268,15 +1271,10 @@ class ProMP:
                 float(n_g[0]),
                 float(stats.obs_per_demo[0]),
             )
-            if self.acceleration == "squarem":
-                theta, objective, converged, n_iter, change = _squarem(
-                    em.evaluate, em.whiten(start), n_obs, self.max_iter, self.tol
-                )
-            else:
-                theta, objective, converged = _plain_em(
-                    em.evaluate, em.whiten(start), n_obs, self.max_iter, self.tol
-                )
-                n_iter, change = len(objective), _last_change(objective, n_obs)
+            run = _squarem if self.acceleration == "squarem" else _plain_em
+            theta, objective, converged, n_iter, change = run(
+                em.evaluate, em.whiten(start), n_obs, self.max_iter, self.tol
+            )
             mean, cov, noise = em.unwhiten(theta)
         else:
             mean, cov, noise, objective, converged = _em_grouped(
