@@ -234,10 +234,17 @@ def _prediction_rows(rng) -> tuple[list[Row], DKMPPolicy]:
     test = ds.subset("test")
     one = test[0].landmarks
     t_one = median_seconds(lambda: policy.predict(one), repeats=25, number=400)
+    # A thousand distinct scenes: the test scenes, each copy moved by a different 0.2 mm
+    # jitter (no two rows equal, so nothing could be computed once for repeats).
     batch = np.stack([test[i % len(test)].landmarks for i in range(1000)])
-    t_batch = median_seconds(lambda: policy.predict(batch), repeats=25)
-    t_band = median_seconds(lambda: policy.predict(one).std, repeats=15, number=200)
-    floor = _network_product_seconds(policy, len(batch))
+    batch = batch + rng.normal(0.0, 2e-4, batch.shape)
+    forward = _torch_forward(policy, batch)
+    if forward is None:
+        t_batch, t_forward = median_seconds(lambda: policy.predict(batch), repeats=25), None
+        ratio = None
+    else:
+        t_batch, t_forward, ratio = _paired(lambda: policy.predict(batch), forward, 25, 1)
+    floor, gflops, peak = _network_floor(policy, len(batch))
     rows = [
         Row(
             "one prediction, landmarks -> trajectory (100 steps)",
@@ -250,29 +257,80 @@ def _prediction_rows(rng) -> tuple[list[Row], DKMPPolicy]:
         Row(
             "1000 predictions batched",
             t_batch,
-            None,
-            "",
+            t_forward,
+            "torch: the network's forward pass alone",
             "<= 2 ms",
             t_batch <= 2e-3,
-            f"the network's matrix products alone take {1e3 * floor:.2f} ms (float32, one "
-            "thread): the floor",
+            f"the network's float32 products alone take {1e3 * floor:.2f} ms ({gflops:.0f} "
+            f"GFLOP/s; this core's 1024^3 sgemm: {peak:.0f} GFLOP/s): the floor",
+            ratio,
         ),
-        Row("one prediction with its covariance band", t_band, None, "", "", None),
+        Row(
+            "one prediction with its covariance band",
+            _band_seconds(policy, one),
+            None,
+            "",
+            "",
+            None,
+        ),
     ]
     return rows, policy
 
 
-def _network_product_seconds(policy: DKMPPolicy, n: int) -> float:
-    """The endpoint network's matrix products for ``n`` scenes, timed alone (float32, the
-    shapes the prediction uses): what no batched prediction can go below on this CPU."""
-    mats = [*policy._fast_net.layers, policy._fast_net.head]
-    inputs = [np.ones((n, w.shape[0]), np.float32) for w in mats]
+def _band_seconds(policy: DKMPPolicy, landmarks: np.ndarray) -> float:
+    """One prediction with its covariance band (the band is computed on access)."""
+    return median_seconds(lambda: policy.predict(landmarks).std, repeats=15, number=200)
+
+
+def _torch_forward(policy: DKMPPolicy, batch: np.ndarray):
+    """The endpoint network's forward pass in torch (the framework it is trained in) on the
+    standardized features of ``batch``: the network alone, without validation, envelope or
+    trajectories.  None without torch."""
+    try:
+        import torch
+    except ImportError:
+        return None
+    from dkmp.endpoint_torch import EndpointNet
+    from dkmp.landmarks import compute_features
+
+    torch.set_num_threads(1)
+    module = EndpointNet.from_numpy(policy.net)
+    x = policy.x_scaler.transform(compute_features(batch).reshape(len(batch), -1))
+    x = torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32))
+
+    def run() -> None:
+        with torch.inference_mode():
+            module(x)
+
+    return run
+
+
+def _network_floor(policy: DKMPPolicy, n: int) -> tuple[float, float, float]:
+    """The endpoint network's float32 matrix products for ``n`` scenes, timed alone as the
+    prediction runs them (blocks of ``_CHUNK`` rows, written into the first columns of a
+    buffer), their rate in GFLOP/s, and the rate of a large sgemm on this core: what no batched
+    prediction with this network can go below here."""
+    from dkmp.policy import _CHUNK
+
+    net = policy._fast_net
+    rows = min(n, _CHUNK)
+    x = np.ones((n, net.layers[0].shape[0]), np.float32)
+    buffers = np.ones((2, rows, net.head.shape[0]), np.float32)
 
     def products() -> None:
-        for x, w in zip(inputs, mats):
-            x @ w
+        for i in range(0, n, rows):
+            h = x[i : i + rows]
+            for k, w in enumerate(net._narrow):
+                out = buffers[k % 2][: h.shape[0]]
+                np.matmul(h, w, out=out[:, :-1])
+                h = out
+            h @ net.head
 
-    return median_seconds(products, repeats=25)
+    seconds = median_seconds(products, repeats=25)
+    flops = 2 * n * sum(w.shape[0] * w.shape[1] for w in (*net._narrow, net.head))
+    big = np.ones((1024, 1024), np.float32)
+    peak = 2 * 1024**3 / median_seconds(lambda: big @ big, repeats=9)
+    return seconds, flops / seconds / 1e9, peak / 1e9
 
 
 def _fresh_process_rows(policy: DKMPPolicy, repeats: int = 7) -> list[Row]:
@@ -378,7 +436,7 @@ def main() -> None:
             value = (
                 r.ratio if r.ratio is not None else (None if r.peer is None else r.peer / r.dkmp)
             )
-            ratio = "" if value is None else f"{value:.0f}x"
+            ratio = "" if value is None else f"{value:.0f}x" if value >= 10 else f"{value:.2f}x"
         met = "" if r.met is None else ("yes" if r.met else "NO")
         who = f" ({r.peer_name})" if r.peer is not None and r.peer_name else ""
         print(

@@ -123,6 +123,56 @@ def test_conformal_threshold_covers_the_stated_fraction():
         EnvelopeConfig(coverage=1.0)
 
 
+def _scenes_with_grasp_beyond(rng, beyond: np.ndarray) -> np.ndarray:
+    """Scenes (N, 5, 3) whose grasp lies ``beyond`` (m) past the dissection line, on the side
+    away from the liver bed's lowest point (negative: on its side); the line runs along x."""
+    n = len(beyond)
+    s = np.zeros((n, 5, 3))
+    s[:, 0] = [0.0, 0.0, 0.01]  # start: the liver bed's side is y < 0.05
+    s[:, LEFT], s[:, RIGHT] = [-0.02, 0.05, 0.01], [0.02, 0.05, 0.01]
+    s[:, NEXT] = [0.0, 0.05, 0.01]
+    s[:, NEXT, 0] = rng.uniform(-0.015, 0.015, n)
+    s[:, GRASP, 0] = rng.uniform(-0.015, 0.015, n)
+    s[:, GRASP, 1] = 0.05 + beyond
+    s[:, GRASP, 2] = 0.01 + rng.uniform(0.0, 0.01, n)  # height off the plane: not a side
+    return s
+
+
+def test_grasp_side_limit_is_calibrated_on_the_training_scenes():
+    """The demonstrations themselves may grasp past the straight line (a bent line, a folded
+    flap): the limit is the deepest training or validation grasp there plus the tolerance, so
+    no training-like scene is refused, and one beyond all of them is."""
+    rng = np.random.default_rng(3)
+    config = EnvelopeConfig()
+    train_beyond = np.r_[rng.uniform(-0.03, 0.0, 60), 0.012]
+    train = compute_features(_scenes_with_grasp_beyond(rng, train_beyond))
+    val = compute_features(_scenes_with_grasp_beyond(rng, rng.uniform(-0.03, 0.008, 20)))
+    env = SceneEnvelope.fit(train, val, config)
+    assert env.grasp_beyond_line_max == pytest.approx(
+        0.012 + config.grasp_side_tolerance, abs=1e-12
+    )
+    wrong_side = CHECK_NAMES.index("grasp_wrong_side")
+    fresh = _scenes_with_grasp_beyond(rng, np.array([0.0, 0.012, 0.0165, 0.0175, 0.03]))
+    failed = env.judge(compute_features(fresh).reshape(-1, 21)).failed[:, wrong_side]
+    assert failed.tolist() == [False, False, False, True, True]
+    # One scene takes the plain-float path: the same verdicts.
+    for scene, bad in zip(fresh, failed):
+        assert env.judge(compute_features(scene).reshape(1, 21)).failed[0, wrong_side] == bad
+    # Training grasps all on the liver bed's side: the tolerance alone, as before.
+    inside = compute_features(_scenes_with_grasp_beyond(rng, rng.uniform(-0.03, -0.001, 60)))
+    assert SceneEnvelope.fit(inside, val[:1], config).grasp_beyond_line_max == pytest.approx(
+        config.grasp_side_tolerance
+    )
+    # A model file written before the calibration loads with the tolerance alone.
+    desc, arrays = env.get_state()
+    del desc["grasp_beyond_line_max"]
+    old = SceneEnvelope.from_state(desc, arrays, "model.json")
+    assert old.grasp_beyond_line_max == config.grasp_side_tolerance
+    desc["grasp_beyond_line_max"] = -1.0
+    with pytest.raises(ModelFileError, match="non-positive"):
+        SceneEnvelope.from_state(desc, arrays, "model.json")
+
+
 def test_envelope_survives_save_and_load(trained_policy, tmp_path, test_scenes):
     trained_policy.save(tmp_path / "m")
     loaded = DKMPPolicy.load(tmp_path / "m")

@@ -6,8 +6,8 @@ makes once per scenario and keeps in a cache: the paper-size simulated dataset o
 seed 0.  The first call simulates and trains (a few minutes on two cores); later calls load.
 
 The cache directory is ``$DKMP_CACHE`` if set, else ``$XDG_CACHE_HOME/dkmp`` (``~/.cache/dkmp``);
-each model is named by the scenario, the simulator's generator version and the dkmp version,
-so an upgrade never loads a stale model.
+each model is named by the scenario, the simulator's generator version, the dkmp version and
+the revision of the training recipe, so an upgrade never loads a stale model.
 """
 
 from __future__ import annotations
@@ -26,6 +26,10 @@ if TYPE_CHECKING:
 DEFAULT_DEMOS = {"phantom": 252, "ex-vivo": 270}
 #: Seed of the default dataset and training.
 DEFAULT_SEED = 0
+#: Revision of what training makes of the same data, in the cache name: raised when a change
+#: would give a cached model different behaviour (2: the envelope's grasp-side limit is
+#: calibrated on the training scenes).
+RECIPE_REVISION = 2
 
 
 def cache_dir(environ: os._Environ | dict | None = None) -> Path:
@@ -44,7 +48,8 @@ def default_model_path(scenario: str, cache: Path | None = None) -> Path:
 
     check_scenario(scenario)
     root = cache or cache_dir()
-    return root / "models" / f"{scenario}-sim{GENERATOR_VERSION}-dkmp{__version__}"
+    name = f"{scenario}-sim{GENERATOR_VERSION}-dkmp{__version__}-r{RECIPE_REVISION}"
+    return root / "models" / name
 
 
 def default_model(

@@ -41,8 +41,8 @@ CHECK_DESCRIPTIONS: dict[str, str] = {
     "left_right_swapped": "the dissection line points the other way than in every training "
     "scene: are 'left' and 'right' swapped?",
     "next_off_line": "the next dissection point is not on or near the dissection line",
-    "grasp_wrong_side": "the grasping point lies beyond the dissection line, on the attached "
-    "side (the opposite side of the lowest point of the liver bed)",
+    "grasp_wrong_side": "the grasping point lies further beyond the dissection line, on the "
+    "attached side (away from the lowest point of the liver bed), than in any training scene",
 }
 
 
@@ -65,8 +65,11 @@ class EnvelopeConfig:
     line_end_margin : float
         How far (fraction of the line's length) the next point may lie beyond either end.
     grasp_side_tolerance : float
-        How far (m) beyond the dissection line a grasp point may lie before it is on the wrong
-        side (clicking noise and a curved line).
+        How much further (m) beyond the dissection line than the deepest training or
+        validation grasp a grasp point may lie before it is on the wrong side (clicking noise).
+        The straight line through the line's ends is the reference, and the free flap a
+        demonstrator grasps can lie beyond it (a line bent by the cuts, a flap folded back by
+        earlier retractions): the simulated demonstrations hold grasps up to 15 mm beyond.
     """
 
     coverage: float = 0.95
@@ -202,6 +205,9 @@ class SceneEnvelope:
         Mean unit direction of the dissection line (left → right) in training.
     next_off_line_max : float
         Largest tolerated distance (m) of the next point from the line.
+    grasp_beyond_line_max : float
+        Largest tolerated distance (m) of the grasp point beyond the line, on the attached side:
+        the deepest training or validation grasp there plus ``config.grasp_side_tolerance``.
     config : EnvelopeConfig
     calibration : dict
         How the threshold was set (number of validation scenes, their scores' quantiles).
@@ -212,6 +218,7 @@ class SceneEnvelope:
     threshold: float
     line_direction: np.ndarray
     next_off_line_max: float
+    grasp_beyond_line_max: float
     config: EnvelopeConfig = field(default_factory=EnvelopeConfig)
     calibration: dict[str, Any] = field(default_factory=dict)
 
@@ -251,12 +258,17 @@ class SceneEnvelope:
         direction /= np.linalg.norm(direction)
         both = np.concatenate([x, x_val])
         off_line = _next_off_line(both.reshape(-1, 7, 3))
+        with np.errstate(divide="ignore", invalid="ignore"):  # a start on the line: no side
+            depths = _grasp_beyond_line(both.reshape(-1, 7, 3))
+        depths = depths[np.isfinite(depths)]
+        beyond = max(0.0, float(depths.max())) if depths.size else 0.0
         provisional = cls(
             mean,
             whitening,
             np.inf,
             direction,
             max(config.next_off_line_min, config.next_off_line_margin * float(off_line.max())),
+            beyond + config.grasp_side_tolerance,
             config,
         )
         val_scores = provisional.scores(x_val)
@@ -281,6 +293,7 @@ class SceneEnvelope:
             threshold,
             direction,
             provisional.next_off_line_max,
+            provisional.grasp_beyond_line_max,
             config,
             calibration,
         )
@@ -331,7 +344,7 @@ class SceneEnvelope:
         s_perp = _reject(start, line, length2)
         g_perp = _reject(grasp, line, length2)
         side = _dot(g_perp, s_perp)  # = |s_perp| × the grasp's signed distance from the line
-        wrong_side = side < -cfg.grasp_side_tolerance * _dot(s_perp, s_perp) ** 0.5
+        wrong_side = side < -self.grasp_beyond_line_max * _dot(s_perp, s_perp) ** 0.5
         return swapped, off_line, wrong_side
 
     # -- persistence --------------------------------------------------------------------------
@@ -341,6 +354,7 @@ class SceneEnvelope:
         desc = {
             "threshold": self.threshold,
             "next_off_line_max": self.next_off_line_max,
+            "grasp_beyond_line_max": self.grasp_beyond_line_max,
             "config": {k: getattr(self.config, k) for k in self.config.__dataclass_fields__},
             "calibration": dict(self.calibration),
         }
@@ -360,6 +374,8 @@ class SceneEnvelope:
             config = EnvelopeConfig(**desc["config"])
             threshold = float(desc["threshold"])
             off_line = float(desc["next_off_line_max"])
+            # Files written before the limit was calibrated: the tolerance alone, as then.
+            beyond = float(desc.get("grasp_beyond_line_max", config.grasp_side_tolerance))
             mean = np.asarray(arrays["mean"], float)
             whitening = np.asarray(arrays["whitening"], float)
             direction = np.asarray(arrays["line_direction"], float)
@@ -368,12 +384,15 @@ class SceneEnvelope:
         if mean.shape != (21,) or whitening.shape != (21, 21) or direction.shape != (3,):
             raise ModelFileError(f"{where}: the scene envelope's arrays have the wrong shapes")
         finite = all(np.isfinite(a).all() for a in (mean, whitening, direction))
-        if not (finite and threshold > 0 and math.isfinite(threshold) and off_line > 0):
+        limits = (threshold, off_line, beyond)
+        if not (finite and all(math.isfinite(v) and v > 0 for v in limits)):
             raise ModelFileError(
                 f"{where}: the scene envelope holds non-finite or non-positive values"
             )
         calibration = desc.get("calibration", {})
-        return cls(mean, whitening, threshold, direction, off_line, config, dict(calibration))
+        return cls(
+            mean, whitening, threshold, direction, off_line, beyond, config, dict(calibration)
+        )
 
 
 def _dot(a, b):
@@ -385,6 +404,19 @@ def _reject(v, line, length2):
     """The component of ``v`` perpendicular to ``line`` (components as in :func:`_dot`)."""
     k = _dot(v, line) / length2
     return [v[0] - k * line[0], v[1] - k * line[1], v[2] - k * line[2]]
+
+
+def _grasp_beyond_line(features: np.ndarray) -> np.ndarray:
+    """Signed distances (N,) of the grasp point beyond the (infinite) dissection line, on the
+    side away from the lowest point of the liver bed (negative on that point's side), measured
+    perpendicular to the line towards that point; features (N, 7, 3).  The quantity the
+    ``grasp_wrong_side`` check compares with ``grasp_beyond_line_max``."""
+    line = features[:, 1] - features[:, 0]  # right − left = f2 − f1
+    grasp, start = features[:, 3] - features[:, 0], -features[:, 0]  # f4 − f1, −f1
+    length2 = np.einsum("nd,nd->n", line, line)[:, None]
+    s_perp = start - np.einsum("nd,nd->n", start, line)[:, None] / length2 * line
+    g_perp = grasp - np.einsum("nd,nd->n", grasp, line)[:, None] / length2 * line
+    return -np.einsum("nd,nd->n", g_perp, s_perp) / np.linalg.norm(s_perp, axis=1)
 
 
 def _next_off_line(features: np.ndarray) -> np.ndarray:

@@ -587,15 +587,21 @@ class DKMPPolicy:
         else:
             origin = np.zeros_like(grasp)
             start = grasp - origin
+        # Everything that reads the batch's small arrays comes before the mean trajectories,
+        # whose 2.4 MB (a thousand scenes) push them out of the cache.
+        radius = self.calibration.radius(judgement.scores)
         calibrated = np.maximum(
             self.config.end_std, self.calibration.gaussian_std(judgement.scores)
         )
         if judgement.all_inside:
             end_std = calibrated
         else:
-            excess = np.maximum(judgement.excess, judgement.failed.any(axis=1).astype(float))
-            reach = np.linalg.norm(end - start, axis=1)
-            end_std = calibrated + np.where(judgement.in_distribution, 0.0, excess * reach)
+            # Thresholds beyond the envelope, at least one for a failed check: zero inside it
+            # (a score within the threshold has no excess), so only the outside is widened.
+            widen = np.maximum(judgement.excess, judgement.failed.any(axis=1))
+            step = end - start
+            end_std = calibrated + widen * np.sqrt(np.einsum("nk,nk->n", step, step))
+        endpoint = end + origin
         if default_steps:
             z = self._default_phases
             mean = self._affine_mean(inputs).reshape(-1, z.size, 3)
@@ -605,7 +611,6 @@ class DKMPPolicy:
             mean = self._conditioner(np.stack([start, end], axis=1)).mean_trajectory(z)
             mean += origin[:, None, :]
             self._check_finite(mean)
-        endpoint = end + origin
         if single:
             mean, endpoint, origin, start = mean[0], endpoint[0], origin[0], start[0]
         return Prediction(
@@ -617,11 +622,7 @@ class DKMPPolicy:
             start=start,
             judgement=judgement,
             endpoint_std=float(end_std[0]) if single else end_std,
-            endpoint_radius=(
-                float(self.calibration.radius(judgement.scores[0]))
-                if single
-                else self.calibration.radius(judgement.scores)
-            ),
+            endpoint_radius=float(radius[0]) if single else radius,
             conditioner=self._conditioner,
             conditioned_end_std=self.config.end_std,
         )
