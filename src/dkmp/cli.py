@@ -651,7 +651,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 # -- commands registered by other modules -----------------------------------------------------
 
 #: Inputs and outputs of the commands other modules register, for the checks every command
-#: makes before it starts: command → ({dest: option} of inputs, {dest: option} of file outputs).
+#: makes before it starts: command → ({dest: option} of inputs, {dest: option} of outputs).
 OTHER_COMMAND_PATHS: dict[str, tuple[dict[str, str], dict[str, str]]] = {
     "simulate": ({}, {"out": "--out"}),
     # Without --out, split replaces DATA.h5 itself (with --force): its own, atomic, business.
@@ -661,6 +661,8 @@ OTHER_COMMAND_PATHS: dict[str, tuple[dict[str, str], dict[str, str]]] = {
     "trial": ({}, {"out": "--out"}),
     "gui": ({"model": "--model", "scene": "--scene"}, {"log": "--log"}),
 }
+#: The outputs among those that are directories, written and replaced as a whole.
+OTHER_COMMAND_DIRECTORIES = {("trial", "out")}
 #: Seeds of those commands' options, checked against the limit of ``--seed``.
 OTHER_COMMAND_SEEDS = {"seed": "--seed", "split_seed": "--split-seed"}
 
@@ -675,7 +677,11 @@ def _check_other_command(args: argparse.Namespace) -> None:
                 f"argument {option}: expected a number from 0 to {SEED_MAX}, got {value}"
             )
     inputs, outputs = OTHER_COMMAND_PATHS.get(args.command, ({}, {}))
-    given = [Output(opt, Path(getattr(args, d))) for d, opt in outputs.items() if getattr(args, d)]
+    given = [
+        Output(opt, Path(getattr(args, d)), (args.command, d) in OTHER_COMMAND_DIRECTORIES)
+        for d, opt in outputs.items()
+        if getattr(args, d)
+    ]
     if given:
         paths = {opt: getattr(args, d, None) for d, opt in inputs.items()}
         _prepare(args, {k: Path(v) for k, v in paths.items() if v is not None}, given)

@@ -112,8 +112,14 @@ def test_short_surgery_report_has_every_part(small_model, tmp_path):
     # The dissection advanced in one continuous simulation.
     progress = [r["progress_after"] for r in retractions]
     assert 0 < progress[0] < progress[1]
-    # An existing report is not replaced without --force.
+    # An existing report is not replaced without --force, and is with it: the same surgery.
     assert main(args) == 1
+    assert main([*args, "--force"]) == 0
+    again = json.loads((out / "trial.json").read_text())["summary"]["phantom"]
+    timed = ("predict_ms", "wall_seconds")
+    assert {k: v for k, v in again.items() if k not in timed} == {
+        k: v for k, v in summary.items() if k not in timed
+    }
 
 
 def _fake_proposal(confidences: dict[str, float], positions: np.ndarray):
