@@ -255,7 +255,7 @@ def _prediction_rows(rng) -> tuple[list[Row], DKMPPolicy]:
             t_one <= 40e-6,
         ),
         Row(
-            "1000 predictions batched",
+            "1000 predictions batched, distinct scenes",
             t_batch,
             t_forward,
             "torch: the network's forward pass alone",

@@ -159,12 +159,15 @@ def test_grasp_side_limit_is_calibrated_on_the_training_scenes():
     for scene, bad in zip(fresh, failed):
         assert env.judge(compute_features(scene).reshape(1, 21)).failed[0, wrong_side] == bad
     # Training grasps all on the liver bed's side: the tolerance alone, as before.
-    inside = compute_features(_scenes_with_grasp_beyond(rng, rng.uniform(-0.03, -0.001, 60)))
-    assert SceneEnvelope.fit(inside, val[:1], config).grasp_beyond_line_max == pytest.approx(
-        config.grasp_side_tolerance
+    inside = compute_features(_scenes_with_grasp_beyond(rng, rng.uniform(-0.03, -0.001, 61)))
+    assert SceneEnvelope.fit(inside[:60], inside[60:], config).grasp_beyond_line_max == (
+        pytest.approx(config.grasp_side_tolerance)
     )
-    # A model file written before the calibration loads with the tolerance alone.
+    # Saved and loaded: the calibrated limit; a model file written before the calibration
+    # loads with the tolerance alone.
     desc, arrays = env.get_state()
+    loaded = SceneEnvelope.from_state(desc, arrays, "model.json")
+    assert loaded.grasp_beyond_line_max == env.grasp_beyond_line_max
     del desc["grasp_beyond_line_max"]
     old = SceneEnvelope.from_state(desc, arrays, "model.json")
     assert old.grasp_beyond_line_max == config.grasp_side_tolerance

@@ -16,8 +16,9 @@ prediction therefore carries
     (``left`` and ``right`` exchanged, or a mirrored scene);
   - ``next_off_line``: the next dissection point is farther from the line ``left``–``right``
     than the training scenes ever were (with a margin), or lies beyond its ends;
-  - ``grasp_wrong_side``: the grasp point lies on the attached side of the dissection line,
-    opposite to the lowest point of the liver bed (``start``).
+  - ``grasp_wrong_side``: the grasp point lies past the dissection line on the attached side,
+    away from the lowest point of the liver bed (``start``), further than any training or
+    validation scene's grasp did by more than the clicking tolerance.
 
 All of it is numpy only, and cheap: one matrix product per batch gives the whitened features
 and the geometry, and for one scene the rest is arithmetic on a few floats.
@@ -42,7 +43,8 @@ CHECK_DESCRIPTIONS: dict[str, str] = {
     "scene: are 'left' and 'right' swapped?",
     "next_off_line": "the next dissection point is not on or near the dissection line",
     "grasp_wrong_side": "the grasping point lies further beyond the dissection line, on the "
-    "attached side (away from the lowest point of the liver bed), than in any training scene",
+    "attached side (away from the lowest point of the liver bed), than in any training scene "
+    "(by more than the clicking tolerance)",
 }
 
 
@@ -70,6 +72,8 @@ class EnvelopeConfig:
         The straight line through the line's ends is the reference, and the free flap a
         demonstrator grasps can lie beyond it (a line bent by the cuts, a flap folded back by
         earlier retractions): the simulated demonstrations hold grasps up to 15 mm beyond.
+        As for the next point, one scene sets the limit: a demonstration clicked far past the
+        line widens the check for every prediction (look at the training data's verdicts).
     """
 
     coverage: float = 0.95
@@ -207,7 +211,8 @@ class SceneEnvelope:
         Largest tolerated distance (m) of the next point from the line.
     grasp_beyond_line_max : float
         Largest tolerated distance (m) of the grasp point beyond the line, on the attached side:
-        the deepest training or validation grasp there plus ``config.grasp_side_tolerance``.
+        the deepest training or validation grasp there plus ``config.grasp_side_tolerance``
+        (keyword-only).
     config : EnvelopeConfig
     calibration : dict
         How the threshold was set (number of validation scenes, their scores' quantiles).
@@ -218,7 +223,8 @@ class SceneEnvelope:
     threshold: float
     line_direction: np.ndarray
     next_off_line_max: float
-    grasp_beyond_line_max: float
+    # Keyword-only: a caller passing the older positional order fails at once, not in judge().
+    grasp_beyond_line_max: float = field(kw_only=True)
     config: EnvelopeConfig = field(default_factory=EnvelopeConfig)
     calibration: dict[str, Any] = field(default_factory=dict)
 
@@ -268,8 +274,8 @@ class SceneEnvelope:
             np.inf,
             direction,
             max(config.next_off_line_min, config.next_off_line_margin * float(off_line.max())),
-            beyond + config.grasp_side_tolerance,
             config,
+            grasp_beyond_line_max=beyond + config.grasp_side_tolerance,
         )
         val_scores = provisional.scores(x_val)
         n = val_scores.size
@@ -293,9 +299,9 @@ class SceneEnvelope:
             threshold,
             direction,
             provisional.next_off_line_max,
-            provisional.grasp_beyond_line_max,
             config,
             calibration,
+            grasp_beyond_line_max=provisional.grasp_beyond_line_max,
         )
 
     # -- scoring ------------------------------------------------------------------------------
@@ -391,7 +397,14 @@ class SceneEnvelope:
             )
         calibration = desc.get("calibration", {})
         return cls(
-            mean, whitening, threshold, direction, off_line, beyond, config, dict(calibration)
+            mean,
+            whitening,
+            threshold,
+            direction,
+            off_line,
+            config,
+            dict(calibration),
+            grasp_beyond_line_max=beyond,
         )
 
 
