@@ -517,12 +517,15 @@ def _run_all(
 
     import torch
 
+    from dkmp._pool import close_pool
+
     paths = {s: str(data_dir / f"{s}.h5") for s in SCENARIOS}
     ctx = multiprocessing.get_context("spawn")
     threads = max(1, torch.get_num_threads() // config.workers)
     with ctx.Pool(config.workers, _worker_init, (config, paths, threads)) as pool:
         for k, trained_on, part in pool.imap_unordered(_worker_job, jobs, chunksize=1):
             finished(k, trained_on, part)
+        close_pool(pool)
     return runs
 
 

@@ -659,6 +659,8 @@ def _run_parallel(
     import multiprocessing as mp
     import queue as queue_module
 
+    from dkmp._pool import close_pool
+
     ctx = mp.get_context("spawn")
     events = ctx.Queue()
 
@@ -687,3 +689,4 @@ def _run_parallel(
                 break
             if progress is not None:
                 progress(event)
+        close_pool(pool)

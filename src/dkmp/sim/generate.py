@@ -26,6 +26,7 @@ from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
+from dkmp._pool import close_pool
 from dkmp.data import CLASSES, Demonstration, DemonstrationSet
 from dkmp.errors import InputError
 from dkmp.sim.anatomy import SPECIMENS
@@ -229,6 +230,7 @@ def iter_demos(
         for first, demos in pool.imap_unordered(_work, jobs, chunksize=1):
             for k, demo in enumerate(demos):
                 yield first + k, demo
+        close_pool(pool)
 
 
 def generate_dataset(
