@@ -89,7 +89,10 @@ def test_ctrl_c_exits_130_and_removes_its_temporary(tmp_path):
     out = tmp_path / "out"
     proc = dkmp("demo", "--out", str(out), "--demos", "12", *SLOW)
     wait_for_temporary(tmp_path, proc)
-    time.sleep(0.3)
+    # Into the training (the whole run takes some 10 s), past the imports that follow the
+    # temporary: once in CI an interrupt 0.3 s after it was lost and the demo ran to its end
+    # (exit 0); we take it that it landed in a third-party import that caught it.
+    time.sleep(1.5)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     # 130 from dkmp's handler; or the interpreter ends itself by SIGINT after that handler
