@@ -45,6 +45,8 @@ from dkmp.landmarks import LANDMARK_INDEX, LANDMARK_NAMES
 
 #: Longest wait (s) for any one thing the page does.
 STEP_TIMEOUT = 90.0
+#: Wait (s) for a landmark click to reach the app before it is clicked again.
+RECLICK_AFTER = 15.0
 
 
 def _intended(app: Any) -> dict[str, np.ndarray]:
@@ -70,7 +72,11 @@ def _empty_pixel(page: SurgeonPage) -> tuple[float, float]:
 
 
 def _click(page: SurgeonPage, name: str, point: np.ndarray) -> np.ndarray:
-    """Click ``point`` for landmark ``name`` and wait until the app has it; returns it."""
+    """Click ``point`` for landmark ``name`` and wait until the app has it; returns it.
+
+    A click the app has not had after :data:`RECLICK_AFTER` s, while ``name`` is still the
+    landmark being picked, is made again (notices first closed): once in CI a click never
+    reached the page, and the tour waited out its 90 s."""
     app = page.app
     before = app.landmarks.get(name)
     page.click_point(point)
@@ -81,7 +87,19 @@ def _click(page: SurgeonPage, name: str, point: np.ndarray) -> np.ndarray:
             return None
         return got
 
-    return wait_for(landed, STEP_TIMEOUT, f"landmark {name} to be set")
+    deadline = time.monotonic() + STEP_TIMEOUT
+    while True:
+        wait = min(RECLICK_AFTER, deadline - time.monotonic())
+        try:
+            return wait_for(landed, max(wait, 0.0), f"landmark {name} to be set")
+        except TimeoutError:
+            if time.monotonic() >= deadline:
+                raise TimeoutError(
+                    f"waited {STEP_TIMEOUT:.0f} s for landmark {name} to be set"
+                ) from None
+            if app.landmarks.active == name:
+                page.dismiss_notices()
+                page.click_point(point)
 
 
 def _confirm_and_watch(
