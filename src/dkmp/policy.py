@@ -591,7 +591,7 @@ class DKMPPolicy:
         # whose 2.4 MB (a thousand scenes) push them out of the cache.
         radius = self.calibration.radius(judgement.scores)
         calibrated = np.maximum(
-            self.config.end_std, self.calibration.gaussian_std(judgement.scores)
+            self.config.end_std, self.calibration.gaussian_std_of_radius(radius)
         )
         if judgement.all_inside:
             end_std = calibrated
@@ -649,7 +649,8 @@ class DKMPPolicy:
         score = judgement.scores.item()
         calibration = self.calibration
         end_std = self.config.end_std
-        gaussian = calibration.gaussian_std(score)
+        radius = calibration.radius(score)
+        gaussian = calibration.gaussian_std_of_radius(radius)
         if not gaussian <= end_std:  # np.maximum: the larger, NaN if either is
             end_std = gaussian
         if self.config.frame == "grasp":  # grasp − grasp: zero
@@ -666,7 +667,7 @@ class DKMPPolicy:
             start=start,
             judgement=judgement,
             endpoint_std=end_std,
-            endpoint_radius=calibration.radius(score),
+            endpoint_radius=radius,
             conditioner=self._conditioner,
             conditioned_end_std=self.config.end_std,
         )

@@ -99,7 +99,11 @@ class ConformalRegion:
 
     def gaussian_std(self, scores: np.ndarray | float) -> np.ndarray | float:
         """The per-axis std (m) of the isotropic Gaussian with the same ``coverage`` radius."""
-        return self.radius(scores) / self._gaussian_root
+        return self.gaussian_std_of_radius(self.radius(scores))
+
+    def gaussian_std_of_radius(self, radius: np.ndarray | float) -> np.ndarray | float:
+        """:meth:`gaussian_std` for regions whose :meth:`radius` is already known."""
+        return radius / self._gaussian_root
 
     def to_dict(self) -> dict:
         return {
