@@ -28,17 +28,16 @@ LANDMARKS = {
     "grasp": [0, 0.02, 0.015],
 }
 SLOW = ["--epochs", "1000000", "--quiet", "--threads", "1"]
+#: What the ``dkmp`` console script runs (``[project.scripts]``), from the source tree.
+CONSOLE_SCRIPT = "import sys; from dkmp_entry import main; sys.exit(main())"
 
 
-def dkmp(*argv: str, **kwargs) -> subprocess.Popen:
+def dkmp(*argv: str, python: tuple[str, ...] = (), **kwargs) -> subprocess.Popen:
+    """``dkmp ARGV`` as the shell runs it (``python``: options of the interpreter)."""
     env = {**os.environ, "PYTHONPATH": SRC, "OMP_NUM_THREADS": "1"}
+    options = {"stdout": subprocess.PIPE, "stderr": subprocess.PIPE, "text": True, **kwargs}
     return subprocess.Popen(
-        [sys.executable, "-m", "dkmp.cli", *argv],
-        env=env,
-        stdout=kwargs.pop("stdout", subprocess.PIPE),
-        stderr=subprocess.PIPE,
-        text=True,
-        **kwargs,
+        [sys.executable, *python, "-c", CONSOLE_SCRIPT, *argv], env=env, **options
     )
 
 
@@ -88,21 +87,114 @@ def test_kill_9_leaves_nothing_at_the_target_and_the_next_run_cleans_up(
 def test_ctrl_c_exits_130_and_removes_its_temporary(tmp_path):
     out = tmp_path / "out"
     proc = dkmp("demo", "--out", str(out), "--demos", "12", *SLOW)
-    wait_for_temporary(tmp_path, proc)
-    # Into the training (the whole run takes some 10 s), past the imports that follow the
-    # temporary: once in CI an interrupt 0.3 s after it was lost and the demo ran to its end
-    # (exit 0); we take it that it landed in a third-party import that caught it.
-    time.sleep(1.5)
+    tmp = wait_for_temporary(tmp_path, proc)
+    # Into the training: the phantom dataset is written into the temporary before it starts.
+    wait_for(lambda: (tmp / "phantom.h5").exists(), proc)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
-    # 130 from dkmp's handler; or the interpreter ends itself by SIGINT after that handler
-    # returned 130, when the interrupt landed in code run by eval() of a string (numpy.f2py's
-    # import, pulled in by scipy, does that): CPython 3.11 marks such a KeyboardInterrupt as
-    # unhandled and re-raises SIGINT at exit whatever the status (its exit-by-SIGINT of
-    # bpo-1054041; seen here about once in 20 runs). A shell shows 130 for both.
-    assert proc.returncode in (130, -signal.SIGINT)
+    assert proc.returncode == 130  # exactly: not the interpreter ending itself by SIGINT
     assert err == "dkmp demo: interrupted\n"
     assert sorted(tmp_path.iterdir()) == []
+
+
+def wait_for(condition, proc: subprocess.Popen, timeout: float = 60) -> None:
+    end = time.monotonic() + timeout
+    while not condition():
+        assert proc.poll() is None, proc.communicate()
+        if time.monotonic() > end:
+            proc.kill()
+            raise AssertionError(f"the run did not get there in {timeout} s")
+        time.sleep(0.01)
+
+
+def test_ctrl_c_during_the_imports_exits_130_with_one_line(tmp_path):
+    # -X importtime: a line on stderr as each module's import ends.  dkmp.errors is the first
+    # module of the `dkmp` package, imported after dkmp_entry put its handler in place; the
+    # signal then lands in the imports that follow (numpy, and all of dkmp.cli's), where
+    # Python's own handler gave a traceback and the interpreter's end by SIGINT.
+    out = tmp_path / "out"
+    importtime = ("-X", "importtime")
+    # Unbuffered: reading up to that line takes nothing beyond it from the pipe.
+    options = {"stdout": subprocess.DEVNULL, "text": False, "bufsize": 0}
+    proc = dkmp("demo", "--out", str(out), "--demos", "12", *SLOW, python=importtime, **options)
+    for line in iter(proc.stderr.readline, b""):
+        if line.rsplit(b"|", 1)[-1].strip() == b"dkmp.errors":
+            break
+    else:
+        raise AssertionError(f"dkmp.errors was never imported (status {proc.wait()})")
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    lines = [line for line in err.decode().splitlines() if not line.startswith("import time:")]
+    assert (proc.returncode, lines) == (130, ["dkmp demo: interrupted"])
+    assert sorted(tmp_path.iterdir()) == []
+
+
+def test_main_called_from_python_returns_130_and_leaves_sigint_alone(monkeypatch, capsys, tmp_path):
+    def interrupted(args):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr("dkmp.cli.cmd_demo", interrupted)
+    handler = signal.getsignal(signal.SIGINT)
+    assert main(["demo", "--out", str(tmp_path / "out")]) == 130
+    assert capsys.readouterr().err == "dkmp demo: interrupted\n"
+    assert signal.getsignal(signal.SIGINT) is handler and sorted(tmp_path.iterdir()) == []
+
+
+SWALLOWER = """\
+import os
+import signal
+
+
+def swallow():
+    try:
+        os.kill(os.getpid(), signal.SIGINT)
+        for _ in range(100_000):
+            pass
+    except:  # noqa: E722  as Cython's, around the registration of its memoryviews
+        pass
+"""
+SWALLOWED = """\
+import sys
+import time
+
+import dkmp_entry
+
+dkmp_entry.install()
+try:
+    {run}
+    print("survived")
+    end = time.monotonic() + 10
+    while time.monotonic() < end:
+        time.sleep(0.001)
+    print("not interrupted")
+except KeyboardInterrupt:
+    sys.exit(dkmp_entry.interrupted("test"))
+"""
+
+
+@pytest.mark.parametrize(
+    "run",
+    [
+        # Python's handler: the import swallows the interrupt, which is lost.  dkmp's: kept
+        # until the import is done, then raised on the line that follows it.
+        "import swallows_on_import",
+        # At run time, the interrupt is raised again where the swallowing code gave it up.
+        "import swallower; swallower.swallow()",
+    ],
+)
+def test_an_interrupt_swallowed_by_a_bare_except_is_raised_again(run, tmp_path):
+    (tmp_path / "swallower.py").write_text(SWALLOWER)
+    (tmp_path / "swallows_on_import.py").write_text("import swallower\n\nswallower.swallow()\n")
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([SRC, str(tmp_path)])}
+    proc = subprocess.run(
+        [sys.executable, "-c", SWALLOWED.format(run=run)],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert (proc.returncode, proc.stdout, proc.stderr) == (130, "", "dkmp test: interrupted\n")
 
 
 def test_a_reader_that_goes_away_ends_the_command_quietly(tmp_path):

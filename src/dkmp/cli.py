@@ -21,6 +21,7 @@ import warnings
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 
+import dkmp_entry
 from dkmp._io import Output, check_outputs, remove_stale_temporaries, require_input
 from dkmp.errors import (
     DatasetError,
@@ -35,7 +36,7 @@ EXIT_FAILURE = 1  # a bad input file or value, or a failure while running
 EXIT_USAGE = 2  # a bad command-line argument (argparse's own status)
 EXIT_OOD = 3  # predict: refused, the scene lies outside the model's training envelope (or,
 # with --propose, a proposed landmark is below the confidence threshold)
-EXIT_INTERRUPTED = 130  # Ctrl-C, as a shell reports SIGINT
+EXIT_INTERRUPTED = dkmp_entry.EXIT_INTERRUPTED  # 130: Ctrl-C, as a shell reports SIGINT
 EXIT_STATUS = {
     EXIT_OK: "done",
     EXIT_FAILURE: "bad input file or value, or a failure while running",
@@ -1058,9 +1059,27 @@ def _silence_stdout() -> None:
         os.dup2(devnull, sys.stdout.fileno())
 
 
+def _caused_by_interrupt(exc: BaseException) -> bool:
+    """Whether ``exc`` stands for an interrupt: a KeyboardInterrupt among its causes (a library
+    that turned one into its own error), or one that came and could not be raised yet."""
+    seen: set[int] = set()
+    cause: BaseException | None = exc
+    while cause is not None and id(cause) not in seen:
+        if isinstance(cause, KeyboardInterrupt):
+            return True
+        seen.add(id(cause))
+        cause = cause.__cause__ or cause.__context__
+    return dkmp_entry.interrupt_pending()
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run ``dkmp ARGV``; return the exit status (argparse's own errors and ``--help`` raise
-    SystemExit with status 2 and 0)."""
+    SystemExit with status 2 and 0).
+
+    The ``dkmp`` command is :func:`dkmp_entry.main`, which runs this one under its own SIGINT
+    handler (an interrupt anywhere, the imports included, reaches the ``except
+    KeyboardInterrupt`` here or there); called from Python, this one leaves SIGINT alone.
+    """
     parser = build_parser(chosen_command(sys.argv[1:] if argv is None else argv))
     args = parser.parse_args(argv)
     command = args.command
@@ -1078,9 +1097,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             _silence_stdout()
             return EXIT_FAILURE
         except KeyboardInterrupt:
-            print(f"dkmp {command}: interrupted", file=sys.stderr)
-            return EXIT_INTERRUPTED
+            return dkmp_entry.interrupted(command)
         except Exception as exc:
+            if _caused_by_interrupt(exc):
+                return dkmp_entry.interrupted(command)
             if getattr(args, "debug", False):
                 traceback.print_exception(exc)
             print(f"dkmp {command}: error: {_one_line(_error_message(exc))}", file=sys.stderr)
@@ -1088,5 +1108,5 @@ def main(argv: Sequence[str] | None = None) -> int:
     return EXIT_FAILURE  # not reached: sub.error exits
 
 
-if __name__ == "__main__":
-    sys.exit(main())
+if __name__ == "__main__":  # python -m dkmp.cli: as the dkmp command
+    sys.exit(dkmp_entry.main())
