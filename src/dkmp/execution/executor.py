@@ -44,6 +44,7 @@ from typing import Protocol
 
 import numpy as np
 
+from dkmp import _exact
 from dkmp.errors import InputError
 from dkmp.execution.outcome import FAULT_KINDS, Outcome
 from dkmp.execution.trigger import Trigger, TriggerState
@@ -95,7 +96,7 @@ def retraction_vector(trajectory: np.ndarray) -> np.ndarray:
     if len(points) < 2:
         raise InputError("trajectory: needs at least two distinct points for a retraction vector")
     v = points[-1] - points[-2]
-    return v / np.linalg.norm(v)
+    return _exact.unit(v)
 
 
 class Executor:
@@ -149,7 +150,7 @@ class Executor:
                 f"trajectory: point {outside[0]} {np.round(trajectory[outside[0]], 4).tolist()} "
                 f"lies outside the workspace {s.workspace_min}..{s.workspace_max}"
             )
-        offset = float(np.linalg.norm(trajectory[0] - tool))
+        offset = _exact.norm(trajectory[0] - tool)
         if offset > s.max_start_offset:
             return (
                 f"trajectory: starts {offset * 1e3:.1f} mm from the tool (at most "
@@ -174,7 +175,7 @@ class Executor:
             return "implausible_force", f"the force reads {magnitude:.1f} N (sensor at most "
             f"{s.max_force} N)"
         if previous is not None:
-            jump = float(np.linalg.norm(reading.force - previous.force))
+            jump = _exact.norm(reading.force - previous.force)
             if jump > s.max_force_step:
                 return (
                     "force_spike",
@@ -280,7 +281,7 @@ class Executor:
                 if fault is None and health.faults:
                     fault = ("robot_fault", _health_text(health))
                 if fault is None:
-                    deviation = float(np.linalg.norm(position - commanded))
+                    deviation = _exact.norm(position - commanded)
                     if deviation > s.max_deviation:
                         fault = (
                             "deviation",
@@ -310,7 +311,7 @@ class Executor:
                 target = np.asarray(target, float)
                 if not np.isfinite(target).all():
                     return record.finish("fault", "the next target is not finite", "speed_limit")
-                jump = float(np.linalg.norm(target - commanded))
+                jump = _exact.norm(target - commanded)
                 if jump > max_step:
                     return record.finish(
                         "fault",
@@ -396,7 +397,7 @@ class PathGuide:
             return None
         # The time law: accelerate within the limit, brake to stop at the path's end, and
         # slow down in proportion to the force left below the limit near it.
-        magnitude = float(np.linalg.norm(force))
+        magnitude = _exact.norm(force)
         target = min(
             s.max_speed, math.sqrt(2.0 * s.max_acceleration * (path.length - self.progress))
         )
@@ -473,7 +474,7 @@ class _Recorder:
             fault=fault,
             message=message,
             force_limit_N=self.safety.force_limit,
-            final_force_N=float(np.linalg.norm(forces[-1])) if len(forces) else float("nan"),
+            final_force_N=_exact.norm(forces[-1]) if len(forces) else float("nan"),
             distance_m=distance,
             duration_s=float(times[-1] - times[0]) if len(times) > 1 else 0.0,
             reached_end=bool(self.guide.reached_end),

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dkmp import _exact
 from dkmp.errors import DkmpError
 
 #: Name of the frame every robot quantity is expressed in.
@@ -46,7 +47,7 @@ class WrenchReading:
     @property
     def magnitude(self) -> float:
         """|force| (N)."""
-        return float(np.linalg.norm(self.force))
+        return _exact.norm(self.force)
 
 
 @dataclass(frozen=True)

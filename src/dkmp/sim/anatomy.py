@@ -15,6 +15,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from dkmp import _exact
 from dkmp.errors import InputError
 
 #: Dissection line position along the gallbladder (fraction of its length) at progress 0
@@ -107,15 +108,18 @@ class Anatomy:
         y = np.asarray(y, dtype=float) - self.offset[1]
         cx, cy, tray = self.liver_center
         rx, ry, hz = self.liver_radii
-        theta = np.arctan2(y - cy, x - cx)
+        theta = _exact.arctan2(y - cy, x - cx)
         # Lobed outline: the radius varies with the angle (two lobes, a caudal notch).
-        lobes = 1.0 + LOBE_AMPLITUDE * np.cos(2 * theta) + NOTCH_AMPLITUDE * np.cos(3 * theta)
+        lobes = (
+            1.0 + LOBE_AMPLITUDE * _exact.cos(2 * theta) + NOTCH_AMPLITUDE * _exact.cos(3 * theta)
+        )
         r2 = ((x - cx) ** 2 / rx**2 + (y - cy) ** 2 / ry**2) / lobes**2
         # A flattened dome; beyond the outline the surface keeps falling (below the tray).
         inside = np.clip(1.0 - r2, 0.0, None)
-        dome = hz * inside**DOME_EXPONENT - EDGE_FALL * np.clip(r2 - 1.0, 0.0, None)
-        tilt = self.liver_tilt * (y - self.neck_y) * inside**DOME_EXPONENT
-        fossa = self.fossa_depth * np.exp(-((x / self.fossa_width) ** 2)) * inside
+        domed = _exact.power(inside, DOME_EXPONENT)
+        dome = hz * domed - EDGE_FALL * np.clip(r2 - 1.0, 0.0, None)
+        tilt = self.liver_tilt * (y - self.neck_y) * domed
+        fossa = self.fossa_depth * _exact.exp(-((x / self.fossa_width) ** 2)) * inside
         return tray + dome + tilt - fossa
 
     # -- gallbladder ---------------------------------------------------------------------------
@@ -123,7 +127,7 @@ class Anatomy:
     def half_width(self, v: np.ndarray) -> np.ndarray:
         """Gallbladder half-width (m) at fraction ``v`` of its length, shape like ``v``."""
         v = np.asarray(v, dtype=float)
-        body = np.sin(np.pi * np.clip(v, 0.0, 1.0)) ** 0.6
+        body = _exact.power(_exact.sin(np.pi * np.clip(v, 0.0, 1.0)), 0.6)
         pear = 1.0 - PEAR_ASYMMETRY / 2 + PEAR_ASYMMETRY * v
         return self.gb_half_width * pear * (END_WIDTH_FRACTION + (1 - END_WIDTH_FRACTION) * body)
 
@@ -143,7 +147,9 @@ class Anatomy:
         v = np.asarray(v, dtype=float)
         x = u * self.half_width(v) + self.offset[0]
         y = self.neck_y + v * self.gb_length + self.offset[1]
-        bulge = np.sqrt(np.clip(1.0 - u**2, 0.0, None)) * np.sin(np.pi * np.clip(v, 0, 1)) ** 0.5
+        bulge = np.sqrt(np.clip(1.0 - u**2, 0.0, None)) * np.sqrt(
+            _exact.sin(np.pi * np.clip(v, 0, 1))
+        )
         z = self.liver_height(x, y) + RIM_LIFT + self.gb_height * bulge
         return np.stack([x, y, z], axis=-1)
 
@@ -159,7 +165,10 @@ class Anatomy:
     def start_point(self) -> np.ndarray:
         """``p_start``: the lowest point of the liver bed (the neck end of the fossa), (3,)."""
         x, y = self.offset[0], self.neck_y + self.offset[1]
-        return np.array([x, y, float(self.liver_height(np.array(x), np.array(y)))])
+        # One-element arrays, not 0-d ones: numpy computes 0-d arithmetic as scalars, whose
+        # ``** 2`` is the C library's pow, not the exact square of an array's ``** 2``.
+        z = self.liver_height(np.array([x]), np.array([y]))[0]
+        return np.array([x, y, float(z)])
 
 
 def check_progress(progress: float) -> float:

@@ -40,6 +40,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dkmp import _exact
 from dkmp.errors import InputError
 from dkmp.sim import _mujoco
 from dkmp.sim.anatomy import Anatomy
@@ -527,7 +528,7 @@ def _add_instrument(spec: object, position: np.ndarray, looks: dict[str, str]) -
         material=looks["instrument_tip"],
     )
     shaft = np.asarray(INSTRUMENT_SHAFT_DIR, float)
-    shaft /= np.linalg.norm(shaft)
+    shaft /= _exact.norm(shaft)
     body.add_geom(
         name="instrument",
         type=mujoco.mjtGeom.mjGEOM_CAPSULE,

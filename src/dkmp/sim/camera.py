@@ -14,10 +14,13 @@ world +x. Depth noise, holes and flying pixels: :mod:`dkmp.sim.stereo`.
 
 from __future__ import annotations
 
+import functools
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from dkmp import _exact
 from dkmp.errors import InputError
 from dkmp.sim import _mujoco
 from dkmp.sim.objects import CAMERA_NAME, OBJECT_IDS
@@ -113,7 +116,7 @@ class CameraConfig:
     @property
     def fovy_deg(self) -> float:
         """Vertical field of view in degrees."""
-        return float(np.degrees(2 * np.arctan(self.height / 2 / self.focal_px)))
+        return math.degrees(2 * math.atan(self.height / 2 / self.focal_px))
 
     @property
     def baseline(self) -> float:
@@ -124,11 +127,11 @@ class CameraConfig:
         """Camera-to-world rotation, shape (3, 3), columns = camera x, y, z (z points back)."""
         pos = np.asarray(self.position, float)
         forward = np.asarray(self.target, float) - pos
-        forward /= np.linalg.norm(forward)
+        forward /= _exact.norm(forward)
         x_axis = np.cross(forward, [0.0, 0.0, 1.0])
-        if np.linalg.norm(x_axis) < 1e-9:
+        if _exact.norm(x_axis) < 1e-9:
             x_axis = np.array([1.0, 0.0, 0.0])
-        x_axis /= np.linalg.norm(x_axis)
+        x_axis /= _exact.norm(x_axis)
         z_axis = -forward
         y_axis = np.cross(z_axis, x_axis)
         return np.stack([x_axis, y_axis, z_axis], axis=1)
@@ -147,7 +150,9 @@ class CameraConfig:
         depth : ndarray, shape (...)
             Distance along the optical axis (m).
         """
-        local = (np.asarray(points, float) - np.asarray(self.position)) @ self.rotation()
+        local = _exact.matmul(
+            np.asarray(points, float) - np.asarray(self.position), self.rotation()
+        )
         depth = -local[..., 2]
         f = self.focal_px
         col = self.width / 2 + f * local[..., 0] / depth
@@ -155,13 +160,22 @@ class CameraConfig:
         return np.stack([col, row], axis=-1), depth
 
     def pixel_rays(self) -> np.ndarray:
-        """World-frame ray directions scaled to unit depth along the axis, shape (H, W, 3)."""
-        f = self.focal_px
-        cols = (np.arange(self.width) + 0.5 - self.width / 2) / f
-        rows = (np.arange(self.height) + 0.5 - self.height / 2) / f
-        xc, yc = np.meshgrid(cols, -rows)
-        cam = np.stack([xc, yc, -np.ones_like(xc)], axis=-1)
-        return cam @ self.rotation().T
+        """World-frame ray directions scaled to unit depth along the axis, shape (H, W, 3).
+
+        Computed once per camera configuration (read-only)."""
+        return _pixel_rays(self)
+
+
+@functools.lru_cache(maxsize=2)
+def _pixel_rays(camera: CameraConfig) -> np.ndarray:
+    f = camera.focal_px
+    cols = (np.arange(camera.width) + 0.5 - camera.width / 2) / f
+    rows = (np.arange(camera.height) + 0.5 - camera.height / 2) / f
+    xc, yc = np.meshgrid(cols, -rows)
+    cam = np.stack([xc, yc, -np.ones_like(xc)], axis=-1)
+    rays = _exact.matmul(cam, camera.rotation().T)
+    rays.setflags(write=False)
+    return rays
 
 
 #: The default camera (frozen, safe to share).

@@ -26,10 +26,12 @@ wrist sensor measured.
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from dkmp import _exact
 from dkmp.errors import InputError
 from dkmp.scenario import force_limit
 from dkmp.sim.operators import OperatorProfile
@@ -148,7 +150,7 @@ class Retraction:
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
-    return v / np.linalg.norm(v)
+    return _exact.unit(v)
 
 
 def plan_retraction(
@@ -290,7 +292,7 @@ class _ExpertGuide:
         if self.k > 0:
             if self.k % self.per_sample == 0:
                 self.worst = max(self.worst, self.scene.penetration())
-            magnitude = float(np.linalg.norm(force))
+            magnitude = _exact.norm(force)
             disp = position - self.start
             if magnitude >= plan.target_force and rule_met(disp, plan.next_class, cfg):
                 self.why = f"the expert's tension of {plan.target_force:.2f} N, with the rule met"
@@ -313,8 +315,8 @@ class _ExpertGuide:
             self.sample_time += self.per_sample * self.chunk * self.timestep
         t_now = self.sample_time + (within + 1) * self.chunk * self.timestep
         ramp = min(1.0, t_now / plan.accel_time)
-        ripple = 1 + plan.speed_ripple * np.sin(
-            2 * np.pi * plan.ripple_freq * t_now + plan.ripple_phase
+        ripple = 1 + plan.speed_ripple * math.sin(
+            2 * math.pi * plan.ripple_freq * t_now + plan.ripple_phase
         )
         ds = plan.cruise_speed * ramp * ripple * self.chunk * self.timestep
         w = np.clip((self.progress - plan.bend_start) / plan.bend_length, 0.0, 1.0)
@@ -324,7 +326,7 @@ class _ExpertGuide:
         self.progress += ds
         wobble = (
             plan.tremor
-            * np.sin(2 * np.pi * plan.tremor_freq * t_now + plan.tremor_phase)
+            * math.sin(2 * math.pi * plan.tremor_freq * t_now + plan.tremor_phase)
             * min(1.0, self.progress / 0.01)
         )
         self.k += 1

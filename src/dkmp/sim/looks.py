@@ -19,10 +19,13 @@ in every run.
 
 from __future__ import annotations
 
+import math
 import zlib
 from dataclasses import dataclass
 
 import numpy as np
+
+from dkmp import _exact
 
 #: Texture side length in texels (square RGB textures).
 TEXTURE_SIZE = 256
@@ -141,9 +144,11 @@ class Lighting:
 def sample_lighting(scenario: str, rng: np.random.Generator) -> Lighting:
     """Draw a lighting of ``scenario`` (direction is where the light travels, unit vector)."""
     rng_range = LIGHTING[scenario]
-    az = np.radians(rng.uniform(*rng_range.azimuth_deg))
-    el = np.radians(rng.uniform(*rng_range.elevation_deg))
-    towards_light = np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+    az = math.radians(rng.uniform(*rng_range.azimuth_deg))
+    el = math.radians(rng.uniform(*rng_range.elevation_deg))
+    towards_light = np.array(
+        [math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)]
+    )
     direction = tuple(float(v) for v in -towards_light)
     return Lighting(
         direction=direction,  # type: ignore[arg-type]
@@ -200,8 +205,8 @@ def _lobules(rng: np.random.Generator, size: int) -> np.ndarray:
             closer = d < best
             second = np.where(closer, best, np.minimum(second, d))
             best = np.where(closer, d, best)
-    border = np.exp(-(((second - best) / 1.5) ** 2))  # 1 on the lobule borders
-    centre = np.exp(-((best / 7.0) ** 2))  # 1 at the central veins
+    border = _exact.exp(-(((second - best) / 1.5) ** 2))  # 1 on the lobule borders
+    centre = _exact.exp(-((best / 7.0) ** 2))  # 1 at the central veins
     mottle = _smooth_noise(rng, size, 12)
     shade = 0.9 * border - 0.5 * centre + 0.5 * mottle.ravel()
     return (shade.reshape(size, size) - shade.mean()) / max(np.abs(shade).max(), 1e-12)
@@ -216,8 +221,9 @@ def _vessels(rng: np.random.Generator, size: int) -> np.ndarray:
         angle = rng.uniform(0, np.pi)
         bend = rng.uniform(-0.01, 0.01)
         # Distance to a gently curved line through (x0, y0).
-        along = (xx - x0) * np.cos(angle) + (yy - y0) * np.sin(angle)
-        across = -(xx - x0) * np.sin(angle) + (yy - y0) * np.cos(angle) - bend * along**2
+        c, s = math.cos(angle), math.sin(angle)
+        along = (xx - x0) * c + (yy - y0) * s
+        across = -(xx - x0) * s + (yy - y0) * c - bend * along**2
         width = rng.uniform(1.0, 2.5)
-        shade -= 0.9 * np.exp(-((across / width) ** 2))
+        shade -= 0.9 * _exact.exp(-((across / width) ** 2))
     return shade / max(np.abs(shade).max(), 1e-12)

@@ -31,6 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dkmp import _exact
 from dkmp.errors import InputError
 from dkmp.landmarks import LANDMARK_NAMES
 from dkmp.sim.camera import CameraConfig
@@ -80,8 +81,7 @@ def _ray(camera: CameraConfig, pixel: np.ndarray) -> np.ndarray:
     f = camera.focal_px
     x = (pixel[0] - camera.width / 2) / f
     y = -(pixel[1] - camera.height / 2) / f
-    d = camera.rotation() @ np.array([x, y, -1.0])
-    return d / np.linalg.norm(d)
+    return _exact.unit(_exact.matvec(camera.rotation(), np.array([x, y, -1.0])))
 
 
 def pick_point(cloud_xyz: np.ndarray, camera: CameraConfig, pixel: np.ndarray, radius_px: float):
@@ -89,7 +89,7 @@ def pick_point(cloud_xyz: np.ndarray, camera: CameraConfig, pixel: np.ndarray, r
     origin = np.asarray(camera.position, float)
     ray = _ray(camera, pixel)
     rel = cloud_xyz - origin
-    along = rel @ ray
+    along = _exact.dot_last(rel, ray)
     perp = np.linalg.norm(rel - along[:, None] * ray[None, :], axis=1)
     # Distances from the ray in pixels at each point's depth (what the cursor is near on screen).
     angular = np.where(along > 0, perp / np.maximum(along, 1e-9) * camera.focal_px, np.inf)
@@ -150,6 +150,6 @@ def recover_landmarks(
             if rng is not None:
                 offset = rng.normal(0.0, clicks.sigma_px[k] * scale, 2)
             out[k] = pick_point(cloud[:, :3], camera, pixels[k] + offset, clicks.pick_radius_px)
-            if np.linalg.norm(out[k] - aim[k]) <= clicks.accept_distance:
+            if _exact.norm(out[k] - aim[k]) <= clicks.accept_distance:
                 break
     return out

@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from dkmp import _exact
 from dkmp.errors import InputError
 from dkmp.sim import _mujoco
 from dkmp.sim.anatomy import LINE_V_AT_END, LINE_V_AT_START, check_progress, get_anatomy
@@ -381,7 +382,7 @@ class Scene:
         for j in jaw:
             eq = self._grasp_eq[j]
             # Anchor on the tip (its frame) where the vertex is now; on the vertex its origin.
-            self.model.eq_data[eq, 0:3] = tip_rot.T @ (positions[j] - tip_pos)
+            self.model.eq_data[eq, 0:3] = _exact.matvec(tip_rot.T, positions[j] - tip_pos)
             self.model.eq_data[eq, 3:6] = 0.0
             self.data.eq_active[eq] = 1
         self._jaw = jaw
@@ -509,7 +510,7 @@ class Scene:
         for k, gid in enumerate(self._band_geoms):
             a, b = line[k], line[k + 1]
             seg = b - a
-            length = float(np.linalg.norm(seg))
+            length = _exact.norm(seg)
             self.model.geom_pos[gid] = (a + b) / 2
             half = max(length / 2, 1e-4)
             self.model.geom_size[gid, 1] = half

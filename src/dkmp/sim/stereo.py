@@ -25,9 +25,12 @@ they can be changed in one place.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
+
+from dkmp import _exact
 
 
 @dataclass(frozen=True)
@@ -121,8 +124,8 @@ def noisy_depth(
     normal /= np.maximum(np.linalg.norm(normal, axis=-1, keepdims=True), 1e-12)
     sight = rays / np.linalg.norm(rays, axis=-1, keepdims=True)
     cos_view = np.abs(np.einsum("hwk,hwk->hw", normal, sight))
-    cos_start = np.cos(np.radians(noise.grazing_start_deg))
-    cos_full = np.cos(np.radians(noise.grazing_full_deg))
+    cos_start = math.cos(math.radians(noise.grazing_start_deg))
+    cos_full = math.cos(math.radians(noise.grazing_full_deg))
     p_grazing = np.clip((cos_start - cos_view) / (cos_start - cos_full), 0.0, 1.0)
     p_grazing = np.nan_to_num(p_grazing, nan=0.0)
 
@@ -130,7 +133,7 @@ def noisy_depth(
     luminance = rgb.astype(float).max(axis=-1) / 255.0
     gy, gx = np.gradient(grey)
     texture = np.hypot(gx, gy)
-    gain = 1.0 + noise.textureless_gain * np.exp(-texture / noise.texture_scale)
+    gain = 1.0 + noise.textureless_gain * _exact.exp(-texture / noise.texture_scale)
 
     disparity = focal_px * baseline / z
     sigma = noise.disparity_std_px * gain

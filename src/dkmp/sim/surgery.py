@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dkmp import _exact
 from dkmp.data import Demonstration
 from dkmp.errors import InputError
 from dkmp.landmarks import validate_landmarks
@@ -226,14 +227,14 @@ def _one_step(
     clicked, clicked_ok = click_landmarks(cloud, exact, cam, rng.clicks, click_scale)
     model_bytes = scene.scene_model_bytes() if config.store_scene_model else None
     hidden = hidden_state(scene, plan, k, step)
-    rest_force = float(np.linalg.norm(scene.tissue_force()))
+    rest_force = _exact.norm(scene.tissue_force())
     # A demonstration that misses the rule after every retry is kept as it is (and marked):
     # people's demonstrations are not all perfect either; docs/simulation.md gives the rate.
     rec, attempts = _retract_until_rule(scene, plan, step, rng.expert, config.expert)
-    before_cut = float(np.linalg.norm(scene.tissue_force()))
+    before_cut = _exact.norm(scene.tissue_force())
     released = scene.cut(half_width=step.cut_half_width)
     scene.settle(CUT_HOLD_TIME)
-    after_cut = float(np.linalg.norm(scene.tissue_force()))
+    after_cut = _exact.norm(scene.tissue_force())
     extra = {
         **hidden,
         "retraction": rec.plan.to_dict(),

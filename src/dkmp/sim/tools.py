@@ -14,6 +14,7 @@ from typing import Protocol
 
 import numpy as np
 
+from dkmp import _exact
 from dkmp.errors import InputError
 from dkmp.sim import _mujoco
 from dkmp.sim.objects import (
@@ -132,7 +133,7 @@ class SlideGrasper:
             mass=0,
         )
         shaft = np.asarray(GRASPER_SHAFT_DIR, float)
-        shaft /= np.linalg.norm(shaft)
+        shaft /= _exact.norm(shaft)
         tip.add_geom(
             name="grasper",
             type=mujoco.mjtGeom.mjGEOM_CAPSULE,
