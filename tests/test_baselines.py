@@ -15,6 +15,8 @@ import json
 import numpy as np
 import pytest
 import torch
+from float_bounds import U64, assert_within
+from float_bounds_extra import float32_image_average
 
 from dkmp.baselines import (
     BASELINES,
@@ -159,7 +161,11 @@ def test_preprocess_resizes_without_touching_the_input() -> None:
     before = demo.image.copy()
     x = preprocess_images([demo], 16)
     assert x.shape == (1, 3, 16, 16) and x.dtype == torch.float32
-    np.testing.assert_allclose(x.numpy(), 128 / 255, atol=1e-6)  # a flat image stays flat
+    # A flat image stays flat: float32 antialiased resampling 48 → 16 (at most 7 taps per
+    # pass, weights normalized in float32), within 31 u ≈ 9.3e-7 of the value.
+    tol = float32_image_average(128 / 255, taps=7)
+    assert tol < 1e-6
+    np.testing.assert_allclose(x.numpy(), 128 / 255, rtol=0, atol=tol)
     np.testing.assert_array_equal(demo.image, before)
 
 
@@ -317,11 +323,12 @@ def test_nearest_neighbour_returns_the_training_trajectory(splits) -> None:
     nn_model = NearestNeighbourBaseline().fit(train, val)
     np.testing.assert_array_equal(nn_model.neighbours(train), np.arange(len(train)))
     pred = nn_model.predict_trajectories(train, N_STEPS)
+    # The same interpolation and the same shift, in the same order: the same numbers.
     for i, d in enumerate(train):
         expected = resample(d.time, d.positions, N_STEPS)
         expected = expected - expected[0] + d.landmarks[4]
-        np.testing.assert_allclose(pred[i], expected, rtol=0, atol=1e-15)
-        np.testing.assert_allclose(pred[i, 0], d.landmarks[4], rtol=0, atol=1e-15)
+        np.testing.assert_array_equal(pred[i], expected)
+        np.testing.assert_array_equal(pred[i, 0], d.landmarks[4])  # (x − x) + g = g
 
 
 def test_nearest_neighbour_follows_the_features(splits) -> None:
@@ -342,6 +349,7 @@ def test_ridge_beats_the_mean_and_hits_its_conditions(splits) -> None:
     err, err_mean = trajectory_error(pred, test), mean_trajectory_error(train, test)
     assert err < 0.3 * err_mean, (err, err_mean)
     grasp = np.stack([d.landmarks[4] for d in test])
+    # Conditioned with a variance of 1e-8 m² (0.1 mm std): within two of those, not rounding.
     np.testing.assert_allclose(pred[:, 0], grasp, atol=2e-4)  # start: the grasping point
     np.testing.assert_allclose(pred[:, -1], ridge.predict_endpoints(test), atol=2e-4)
     # Endpoint error (Eq. 3) well below the spread of the endpoints.
@@ -364,10 +372,13 @@ def test_promp_mean_starts_at_the_grasping_point(splits) -> None:
     model = ProMPMeanBaseline().fit(train, val)
     pred = model.predict_trajectories(test, N_STEPS)
     grasp = np.stack([d.landmarks[4] for d in test])
-    np.testing.assert_allclose(pred[:, 0], grasp, rtol=0, atol=1e-15)
-    # One shape for all scenes, only translated.
+    np.testing.assert_array_equal(pred[:, 0], grasp)  # (m − m) + g = g exactly
+    # One shape for all scenes, only translated: each point is (m − m0) + g, and less the
+    # start g again; two float64 roundings of it each, so within 2u(|p − g| + |p|) of
+    # m − m0 (~1e-17 m here).
     shapes = pred - pred[:, :1]
-    np.testing.assert_allclose(shapes, np.broadcast_to(shapes[0], shapes.shape), atol=1e-15)
+    tol = 2 * U64 * (np.abs(shapes) + np.abs(pred))
+    assert_within(shapes, np.broadcast_to(shapes[0], shapes.shape), tol + tol[0], "shapes")
     # Close to the demonstrated mean displacement (the ProMP mean of the training set).
     demo = demonstrated_trajectories(train, N_STEPS)
     mean_disp = (demo - demo[:, :1]).mean(axis=0)

@@ -19,6 +19,8 @@ from dkmp.synthetic import toy_dataset
 def test_eq3_eq4_numbers():
     pred = np.array([[0.0, 0, 0], [0.003, 0.004, 0]])
     true = np.zeros((2, 3))
+    # Norms of 3-vectors: a few roundings (~1e-18 m); the default rtol=1e-7 is far above, and
+    # the zero is exact.
     np.testing.assert_allclose(endpoint_errors(pred, true), [0.0, 0.005])
     p = np.zeros((1, 4, 3))
     t = np.zeros((1, 4, 3))
@@ -54,6 +56,8 @@ def test_evaluate_perfect_prediction_and_tables(tmp_path):
     pred = demonstrated_trajectories(ds.demos, 50)
     m = evaluate_trajectories(pred, ds.demos)
     assert m.endpoint_mm == 0 and m.trajectory_mm == 0 and m.success_rate == m.demo_success_rate
+    # 2 mm added and the distances taken: roundings of the positions (~1e-17 m) in each,
+    # far within the default rel=1e-6.
     shifted = evaluate_trajectories(pred + np.array([0.0, 0.0, 0.002]), ds.demos)
     assert shifted.endpoint_mm == pytest.approx(2.0) and shifted.trajectory_mm == pytest.approx(2.0)
     rows = [TableRow("phantom", "phantom", "DKMP", Metrics(27, 17.7, 11.8, 12.0, 6.3, 1.0, 1.0))]

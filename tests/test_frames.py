@@ -21,9 +21,13 @@ def test_round_trip_apply_and_inverse(tmp_path):
     t.save(tmp_path / "cal.json")
     again = RigidTransform.load(tmp_path / "cal.json")
     pts = np.random.default_rng(0).normal(size=(5, 3))
-    np.testing.assert_allclose(
+    # The file holds every float exactly (JSON writes the shortest repr that reads back the
+    # same): the same products and sums as here, so the same numbers.
+    np.testing.assert_array_equal(
         again.apply(pts, frame="scene"), pts @ _yaw(0.3).T + [0.5, -0.2, 0.1]
     )
+    # There and back: 3-term float64 products of |p| ≤ 3 and |t| ≤ 0.5 (and R orthonormal to
+    # a few roundings): within some 1e-14 of the points; 1e-12 leaves room.
     np.testing.assert_allclose(again.inverse().apply(again.apply(pts)), pts, atol=1e-12)
     assert again.inverse().parent == "scene"
     with pytest.raises(InputError, match="points are in 'base'"):
@@ -31,8 +35,11 @@ def test_round_trip_apply_and_inverse(tmp_path):
     quat = {**t.to_dict(), "quaternion": [0, 0, np.sin(0.15), np.cos(0.15)]}
     del quat["rotation"]
     from_quat = RigidTransform.from_dict(quat)
+    # sin and cos of 0.15 and of 0.3 (libm: within an ulp or two), normalized, and the
+    # products of the formula: a few roundings of numbers ≤ 1 (~1e-15); 1e-12 leaves room.
     np.testing.assert_allclose(from_quat.rotation, _yaw(0.3), atol=1e-12)
-    np.testing.assert_allclose(quaternion_matrix(np.array([[0, 0, 0, 1.0]])), [np.eye(3)])
+    # The identity: sums and products of 0 and 1, exact.
+    np.testing.assert_array_equal(quaternion_matrix(np.array([[0, 0, 0, 1.0]])), [np.eye(3)])
 
 
 @pytest.mark.parametrize(

@@ -25,7 +25,9 @@ def test_eq1_hand_computed(hand_landmarks):
             [0.01, -0.03, 0.005],  # grasp - next
         ]
     )
-    np.testing.assert_allclose(f, expected, atol=1e-15)
+    # Each feature one float64 subtraction of coordinates ≤ 0.05 m: within an ulp of 0.1
+    # (1.4e-17) of the decimal numbers; 1e-15 leaves room.
+    np.testing.assert_allclose(f, expected, rtol=0, atol=1e-15)
     assert len(FEATURE_NAMES) == 7 and set(FEATURE_DESCRIPTIONS) == set(FEATURE_NAMES)
 
 
@@ -35,8 +37,10 @@ def test_batched_matches_single_and_does_not_mutate(landmarks):
     before = batch.copy()
     f = compute_features(batch)
     assert f.shape == (4, 7, 3)
+    # Each feature is one subtraction of two coordinates in either path (the products with
+    # the 0/±1 operator add only exact zeros): equal, bit for bit.
     for i in range(4):
-        np.testing.assert_allclose(f[i], compute_features(batch[i]))
+        np.testing.assert_array_equal(f[i], compute_features(batch[i]))
     np.testing.assert_array_equal(batch, before)
 
 
@@ -45,7 +49,7 @@ def test_landmarks_object_roundtrip(landmarks):
         {n: v for n, v in zip(("start", "left", "right", "next", "grasp"), landmarks.tolist())}
     )
     np.testing.assert_array_equal(lm.as_array(), landmarks)
-    np.testing.assert_allclose(lm.features(), compute_features(landmarks))
+    np.testing.assert_array_equal(lm.features(), compute_features(landmarks))  # one path
     assert Landmarks.from_dict(lm.to_dict()).to_dict() == lm.to_dict()
     names = [n for n, _, _ in lm.describe_features()]
     assert names == list(FEATURE_NAMES)
@@ -150,6 +154,10 @@ def test_limits_hold_exactly_where_the_distances_say(landmarks):
         far = max(np.linalg.norm(s[k] - others[k]) for k in range(5))
         line = np.linalg.norm(s[2] - s[1])
         margin = min(abs(line - limits.min_dissection_line), abs(far - limits.max_extent))
+        # The two checks compute these distances differently (norms of means here, squared
+        # sums of differences from the centroid there): a few roundings of coordinates under
+        # 0.5 m (~1e-16 m) apart; skip the scenes within 1e-12 m of a limit, where either
+        # answer is right.
         if margin < 1e-12:
             continue
         scenes.append(s)

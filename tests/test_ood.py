@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+import float_bounds as fb
+import float_bounds_extra as fx
 import numpy as np
 import pytest
 
@@ -22,14 +24,18 @@ def test_held_out_scenes_pass_and_carry_their_score(trained_policy, test_scenes)
     pred = trained_policy.predict(test_scenes)
     assert pred.in_distribution.all()
     assert all(v.score <= v.threshold and not v.failed for v in pred.verdict)
-    # Inside the envelope the endpoint's spread is the calibrated one (see test_uncertainty).
+    # Inside the envelope the endpoint's spread is the calibrated one (see test_uncertainty):
+    # the same float64 operations on the same scores, so the same numbers on any CPU.
     calibrated = trained_policy.calibration.gaussian_std(pred.judgement.scores)
-    np.testing.assert_allclose(pred.endpoint_std, calibrated)
+    np.testing.assert_array_equal(pred.endpoint_std, calibrated)
     one = trained_policy.predict(test_scenes[0])
-    assert one.in_distribution and one.verdict.score == pytest.approx(pred.verdict[0].score)
+    # One scene is scored with plain floats, the batch with one product: rounding apart.
+    x = compute_features(test_scenes[0]).reshape(1, 21)
+    tol = fx.judge_score_tolerance(trained_policy.envelope, x)[0]
+    assert one.in_distribution and abs(one.verdict.score - pred.verdict[0].score) <= tol
     d = one.to_dict()
     assert d["in_distribution"]["in_distribution"] is True
-    assert d["in_distribution"]["score"] == pytest.approx(one.verdict.score)
+    assert d["in_distribution"]["score"] == one.verdict.score  # the same float, written out
     json.dumps(d)
 
 
@@ -78,9 +84,23 @@ def test_out_of_distribution_scenes_are_flagged_with_a_wide_band(
     assert (pred.std[:, -1].min(axis=1) >= 0.9 * displacement).all()
     start_spread = pred.std[:, 0].max(axis=1)
     assert (start_spread < 0.01 * displacement).all()  # the start stays pinned to the grasp
-    np.testing.assert_allclose(pred.mean[:, -1], pred.endpoint, atol=5e-3)
+    # Conditioning with the policy's end_std pulls the mean's end towards the prior's by
+    # R S⁻¹ (y − Hμ) (R the conditioning's covariance, S = H Σ Hᵀ + R), millimetres for
+    # scenes this far out: the end is the endpoint less that pull, to the rounding of two
+    # float64 computations (each the exact one for S perturbed by n γ_{n+1} ‖S‖, so within
+    # n γ_{n+1} κ(S)² ‖y − Hμ‖), and of the conditioned mean (tests/float_bounds_extra.py).
+    cfg, cond = trained_policy.config, trained_policy._conditioner
+    r = np.diag(np.repeat([cfg.start_std**2, cfg.end_std**2], 3))
+    s = cond.h @ cond.promp.cov_ @ cond.h.T + r
+    innov = pred.conditioned_on.reshape(len(bad), -1) - cond.h @ cond.promp.mean_
+    pull = np.linalg.solve(s, innov.T).T @ r
+    solve_error = 2 * 6 * fb.gamma(7, fb.U64) * np.linalg.cond(s) ** 2 * np.abs(innov).max()
+    tol = fx.conditioner_mean_slack(cond, pred.conditioned_on, np.ones(1))[:, 0] + solve_error
+    fb.assert_within(pred.mean[:, -1], pred.endpoint - pull[:, 3:], tol, "the mean's end")
+    assert (np.linalg.norm(pull[:, 3:], axis=1) < 0.1 * displacement).all()  # still near it
     samples = pred.sample_trajectories(400, random_state=0)
     spread = samples[:, :, -1].std(axis=0).min(axis=1)
+    # Sampling: 400 draws estimate a std within 0.2 of it far beyond 3 standard errors (0.035).
     np.testing.assert_allclose(spread, pred.std[:, -1].min(axis=1), rtol=0.2)
     assert np.isfinite(pred.mean).all()
     assert all("outside the training envelope" in v.message() for v in pred.verdict)
@@ -92,9 +112,19 @@ def test_only_the_outliers_of_a_batch_are_widened(trained_policy, test_scenes):
     pred = trained_policy.predict(mixed)
     assert not pred.in_distribution[0] and pred.in_distribution[1:].all()
     inside = trained_policy.predict(test_scenes[1:])
-    np.testing.assert_allclose(pred.mean[1:], inside.mean, atol=1e-8)
+    # Batches of other sizes: the float32 network and the products round differently (BLAS
+    # kernels), each endpoint within its bound of the exact value (tests/float_bounds.py),
+    # and that carried through the affine mean map; the scores likewise.
+    _, end_error = fb.endpoint_bound(trained_policy, test_scenes[1:])
+    inputs = np.c_[inside.endpoint - inside.origin, test_scenes[1:, GRASP], np.ones(len(end_error))]
+    tol = fb.affine_mean_error(trained_policy, 2 * end_error, inputs).reshape(inside.mean.shape)
+    fb.assert_within(pred.mean[1:], inside.mean, tol, "the mean in two batches")
     assert pred.endpoint_std[0] > 0.05
-    np.testing.assert_allclose(pred.endpoint_std[1:], inside.endpoint_std)
+    x = compute_features(test_scenes[1:]).reshape(-1, 21)
+    score_tol = fx.judge_score_tolerance(trained_policy.envelope, x)
+    fb.assert_within(pred.judgement.scores[1:], inside.judgement.scores, score_tol, "scores")
+    _, std_tol = fx.spread_tolerance(trained_policy, inside.judgement.scores, score_tol)
+    fb.assert_within(pred.endpoint_std[1:], inside.endpoint_std, std_tol, "endpoint std")
 
 
 def test_conformal_threshold_covers_the_stated_fraction():
@@ -148,6 +178,8 @@ def test_grasp_side_limit_is_calibrated_on_the_training_scenes():
     train = compute_features(_scenes_with_grasp_beyond(rng, train_beyond))
     val = compute_features(_scenes_with_grasp_beyond(rng, rng.uniform(-0.03, 0.008, 20)))
     env = SceneEnvelope.fit(train, val, config)
+    # The deepest grasp's depth, a few float64 operations on centimetre features (~1e-18 m
+    # of rounding each), plus the tolerance: 1e-12 m is far above.
     assert env.grasp_beyond_line_max == pytest.approx(
         0.012 + config.grasp_side_tolerance, abs=1e-12
     )
@@ -160,8 +192,9 @@ def test_grasp_side_limit_is_calibrated_on_the_training_scenes():
         assert env.judge(compute_features(scene).reshape(1, 21)).failed[0, wrong_side] == bad
     # Training grasps all on the liver bed's side: the tolerance alone, as before.
     inside = compute_features(_scenes_with_grasp_beyond(rng, rng.uniform(-0.03, -0.001, 61)))
+    # No depth beyond the line: max(0, ...) + the tolerance, exactly the tolerance.
     assert SceneEnvelope.fit(inside[:60], inside[60:], config).grasp_beyond_line_max == (
-        pytest.approx(config.grasp_side_tolerance)
+        config.grasp_side_tolerance
     )
     # Saved and loaded: the calibrated limit; a model file written before the calibration
     # loads with the tolerance alone.

@@ -75,6 +75,8 @@ def test_recovers_a_known_endpoint_function(demos):
     traj = oracle.predict_trajectories(test, 50)
     assert traj.shape == (len(test), 50, 3)
     starts = np.stack([d.positions[0] for d in test])
+    # Conditioned with the oracle's start and end spreads, which the means miss by
+    # conditioning's own pull (physics, not rounding: ~1e-5 m and ~6e-4 m here).
     np.testing.assert_allclose(traj[:, 0], starts, atol=5e-4)  # conditioned on the grasp point
     np.testing.assert_allclose(traj[:, -1], end, atol=3e-3)  # ... and on the endpoint
     d = oracle.describe()

@@ -1,13 +1,14 @@
 import json
 import math
 
+import float_bounds as fb
 import numpy as np
 import pytest
 import torch
 
 from dkmp.errors import InputError, ModelFileError
 from dkmp.evaluation import evaluate_trajectories
-from dkmp.landmarks import GRASP, LEFT, RIGHT, Landmarks
+from dkmp.landmarks import GRASP, LEFT, RIGHT, Landmarks, compute_features
 from dkmp.policy import DKMPPolicy
 from dkmp.uncertainty import chi3_quantile
 
@@ -29,7 +30,10 @@ def test_numpy_forward_equals_torch(trained_policy, toy_phantom):
     feats = trained_policy.x_scaler.transform(Landmarks.from_array(x[0]).features().reshape(1, -1))
     with torch.no_grad():
         ref = trained_policy.torch_network()(torch.as_tensor(feats, dtype=torch.float32))
-    np.testing.assert_allclose(trained_policy.net(feats), ref.numpy(), rtol=1e-5, atol=1e-6)
+    # Two float32 evaluations of one network: each within its bound of the exact value.
+    x = Landmarks.from_array(x[0]).features().reshape(1, -1)
+    _, bound = fb.standardized_bound(trained_policy, x)
+    fb.assert_within(trained_policy.net(feats), ref.numpy(), 2 * bound, "numpy and torch")
 
 
 def test_folded_standardizers_equal_the_plain_network(trained_policy, toy_phantom):
@@ -39,7 +43,11 @@ def test_folded_standardizers_equal_the_plain_network(trained_policy, toy_phanto
     policy = trained_policy
     plain = policy.y_scaler.inverse(policy.net(policy.x_scaler.transform(x)))
     folded = policy.predict_endpoint(pts) - pts[:, 4]  # grasp frame
-    np.testing.assert_allclose(folded, plain, rtol=0, atol=2e-7)  # float32 rounding, metres
+    _, plain_error = fb.plain_bound(policy, x)
+    _, folded_error = fb.folded_bound(policy, x)
+    # The grasp added and taken away again: two float64 roundings of the world endpoint.
+    shift = 4 * fb.U64 * (np.abs(pts[:, 4]) + np.abs(plain))
+    fb.assert_within(folded, plain, plain_error + folded_error + shift, "folded and plain")
 
 
 def test_beats_training_mean_on_held_out(trained_policy, toy_phantom):
@@ -70,8 +78,16 @@ def test_prediction_starts_at_grasp_and_ends_at_endpoint(trained_policy, landmar
     batch = np.stack([landmarks, landmarks + 0.002])
     bp = trained_policy.predict(batch, n_steps=20)
     assert bp.mean.shape == (2, 20, 3)
-    # The float32 network rounds a batch and a single scene differently (BLAS kernels): < 10 nm.
-    np.testing.assert_allclose(bp.mean[0], trained_policy.predict(landmarks, 20).mean, atol=1e-8)
+    # The float32 network rounds a batch and a single scene differently (BLAS kernels): each
+    # endpoint within its bound, carried through the conditioning's linear map.
+    one = trained_policy.predict(landmarks, 20)
+    phases = np.linspace(0.0, 1.0, 20)
+    _, end_error = fb.endpoint_bound(trained_policy, landmarks[None])
+    _, gain = trained_policy._conditioner.trajectory_map(phases)
+    values = np.stack([one.start, one.endpoint - one.origin])[None]
+    tol = (2 * end_error @ np.abs(gain[3:])).reshape(20, 3)
+    tol += fb.conditioned_mean_slack(trained_policy, values, phases)[0]
+    fb.assert_within(bp.mean[0], one.mean, tol, "a batch's mean and one scene's")
     d = pred.to_dict()
     assert len(d["trajectory"]) == 100 and set(d["features"]) >= {"grasp_from_next"}
     json.dumps(d)
@@ -138,7 +154,14 @@ def test_prediction_moves_with_the_scene(trained_policy, landmarks):
     """In the grasp frame, shifting every landmark shifts the whole trajectory by the same."""
     shift = np.array([0.05, -0.03, 0.01])
     a, b = trained_policy.predict(landmarks), trained_policy.predict(landmarks + shift)
-    np.testing.assert_allclose(b.mean, a.mean + shift, atol=1e-9)
+    # The features of the moved scene round differently in their last bits; each endpoint
+    # lies within its bound of its exact value, and the map carries that to the trajectory.
+    scenes = np.stack([landmarks, landmarks + shift])
+    _, end_error = fb.endpoint_bound(trained_policy, scenes)
+    inputs = np.stack([np.r_[p.endpoint - p.origin, p.origin, 1.0] for p in (a, b)])
+    tol = fb.affine_mean_error(trained_policy, end_error.sum(axis=0, keepdims=True), inputs)
+    tol = tol.max(axis=0).reshape(-1, 3) + 2 * fb.U64 * np.abs(b.mean)  # and the shift's sum
+    fb.assert_within(b.mean, a.mean + shift, tol, "the moved scene's trajectory")
     samples = a.sample_trajectories(3, random_state=0)
     assert samples.shape == (3, 100, 3)
     np.testing.assert_allclose(samples[:, 0], np.broadcast_to(landmarks[4], (3, 3)), atol=1e-3)
@@ -201,6 +224,13 @@ def _assert_fast_equals_straightforward(policy: DKMPPolicy, scenes: np.ndarray) 
     root = math.sqrt(chi3_quantile(policy.calibration.coverage))
     batch = policy.predict(scenes)
     assert batch.mean.shape == (len(scenes), cfg.n_steps, 3)
+    # What the arithmetic allows (tests/float_bounds.py): the prediction path evaluates the
+    # network folded, in float32, batched or for one scene; the plain computation below
+    # evaluates it unfolded.  Each lies within its bound of the exact value.
+    feats = compute_features(scenes).reshape(len(scenes), -1)
+    _, fast_error = fb.endpoint_bound(policy, scenes)
+    _, plain_error = fb.plain_bound(policy, feats)
+    score_error = fb.score_tolerance(policy.envelope, feats)
     inside = []
     for i, pts in enumerate(scenes):
         features = Landmarks.from_array(pts).features()
@@ -212,24 +242,37 @@ def _assert_fast_equals_straightforward(policy: DKMPPolicy, scenes: np.ndarray) 
         radius = policy.calibration.quantile * (policy.calibration.offset + score)
         std = max(cfg.end_std, radius / root)
         verdict = policy.envelope.judge(x).verdict(0)
+        excess = 0.0
         if not verdict.in_distribution:
             excess = max(verdict.excess, 1.0 if verdict.failed else 0.0)
             std += excess * np.linalg.norm(end - start)
         mean = conditioner(np.stack([start, end])).mean_trajectory(phases) + origin
         inside.append(verdict.in_distribution)
-        # float32 network: a few roundings of ~6e-8 of the endpoint's size (in the model frame)
-        atol = 2e-6 * max(float(np.abs(end).max()), 0.05)
+        # Endpoint: two float32 evaluations of the network, and the origin added (float64).
+        end_tol = fast_error[i] + plain_error[i] + 2 * fb.U64 * np.abs(end + origin)
+        # Mean: that difference through the affine map, two float64 evaluations of it, and
+        # the origin added.
+        u = np.r_[end, pts[GRASP], 1.0][None]
+        mean_tol = fb.affine_mean_error(policy, end_tol[None], u).reshape(-1, 3)
+        values = np.stack([start, end])[None]
+        mean_tol += fb.conditioned_mean_slack(policy, values, phases)[0]
+        mean_tol += 2 * fb.U64 * np.abs(mean)
+        # The score: two float64 products; the radius is affine in it; the std widens with
+        # the endpoint's displacement outside the envelope.
+        radius_tol = policy.calibration.quantile * score_error[i] * (1 + 4 * fb.U64)
+        radius_tol += 4 * fb.U64 * radius
+        std_tol = radius_tol / root + excess * math.hypot(*end_tol) + 8 * fb.U64 * std
 
         one = policy.predict(pts)
         for pred, k in ((one, ...), (batch, i)):
             np.testing.assert_array_equal(pred.features[k], features)
             np.testing.assert_array_equal(pred.origin[k], origin)
             np.testing.assert_array_equal(pred.start[k], start)
-            np.testing.assert_allclose(pred.endpoint[k], end + origin, rtol=0, atol=atol)
-            np.testing.assert_allclose(pred.mean[k], mean, rtol=0, atol=2 * atol)
-            assert pred.judgement.scores[k] == pytest.approx(score, rel=1e-12)
-            assert np.asarray(pred.endpoint_std)[k] == pytest.approx(std, rel=1e-6, abs=1e-9)
-            assert np.asarray(pred.endpoint_radius)[k] == pytest.approx(radius, rel=1e-12)
+            fb.assert_within(pred.endpoint[k], end + origin, end_tol, "endpoint")
+            fb.assert_within(pred.mean[k], mean, mean_tol, "mean")
+            fb.assert_within(pred.judgement.scores[k], score, score_error[i], "score")
+            fb.assert_within(np.asarray(pred.endpoint_std)[k], std, std_tol, "endpoint std")
+            fb.assert_within(np.asarray(pred.endpoint_radius)[k], radius, radius_tol, "radius")
             assert pred.judgement.failed[k if k is not ... else 0].tolist() == [
                 name in verdict.failed
                 for name in ("left_right_swapped", "next_off_line", "grasp_wrong_side")
@@ -241,9 +284,12 @@ def _assert_fast_equals_straightforward(policy: DKMPPolicy, scenes: np.ndarray) 
         for name in ("mean", "endpoint", "origin", "start", "endpoint_std", "endpoint_radius"):
             np.testing.assert_array_equal(np.asarray(getattr(of_one, name))[0], getattr(one, name))
         np.testing.assert_array_equal(of_one.judgement.scores, one.judgement.scores)
-        # The float32 network rounds a batch and a single scene differently (BLAS kernels).
-        np.testing.assert_allclose(batch.endpoint[i], one.endpoint, rtol=0, atol=atol / 4)
-        np.testing.assert_allclose(batch.mean[i], one.mean, rtol=0, atol=atol / 2)
+        # The float32 network rounds a batch and a single scene differently (BLAS kernels):
+        # both within the bound of the exact value.
+        fb.assert_within(batch.endpoint[i], one.endpoint, 2 * fast_error[i], "batch and one")
+        u_one = np.r_[one.endpoint - one.origin, pts[GRASP], 1.0][None]
+        one_tol = fb.affine_mean_error(policy, 2 * fast_error[i][None], u_one).reshape(-1, 3)
+        fb.assert_within(batch.mean[i], one.mean, one_tol, "batch and one, mean")
     assert any(inside) and not all(inside)  # both kinds of scene were tried
 
 

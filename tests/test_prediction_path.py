@@ -7,10 +7,11 @@ import os
 import subprocess
 import sys
 
-import pytest
+import float_bounds as fb
+import numpy as np
 
 from dkmp.cli import default_threads
-from dkmp.landmarks import LANDMARK_NAMES
+from dkmp.landmarks import GRASP, LANDMARK_NAMES
 
 #: Run in a fresh interpreter where importing torch or h5py fails, as on a PC without them.
 _BLOCKED = """
@@ -55,9 +56,15 @@ def test_dkmp_predict_runs_without_torch_and_h5py(trained_policy, tmp_path, land
     )
     assert proc.returncode == 0, proc.stderr
     result = json.loads(out.read_text())
-    expected = trained_policy.predict(landmarks).mean
+    pred = trained_policy.predict(landmarks)
+    expected = pred.mean
     assert len(result["trajectory"]) == expected.shape[0]
-    assert result["trajectory"][-1] == pytest.approx(expected[-1].tolist(), abs=1e-12)
+    # Another process, the same path (JSON keeps every float): the float32 network and the
+    # mean map may still round differently wherever the BLAS kernel does (tests/float_bounds).
+    _, end_error = fb.endpoint_bound(trained_policy, landmarks[None])
+    u = np.r_[pred.endpoint - pred.origin, landmarks[GRASP], 1.0][None]
+    tol = fb.affine_mean_error(trained_policy, 2 * end_error, u).reshape(-1, 3)
+    fb.assert_within(result["trajectory"][-1], expected[-1], tol[-1], "dkmp predict's end")
 
 
 #: What ``dkmp predict`` has no use for: other commands' modules and the heavy libraries they

@@ -1,7 +1,9 @@
 import warnings
 
+import float_bounds_extra as fx
 import numpy as np
 import pytest
+from float_bounds import U64, assert_within, gamma
 
 from dkmp.errors import ConvergenceWarning, InputError
 from dkmp.promp import NormalizedGaussianBasis, ProMP, phase_from_time, resample
@@ -41,7 +43,8 @@ def test_basis_is_normalized_and_smooth():
     z = np.linspace(-0.2, 1.2, 301)
     phi = basis(z)
     assert phi.shape == (301, 10)
-    np.testing.assert_allclose(phi.sum(axis=1), 1.0, atol=1e-12)
+    # Each φ_i one division by a sum of 10 (γ_9), summed again here (γ_9): within γ_19 of 1.
+    np.testing.assert_allclose(phi.sum(axis=1), 1.0, rtol=0, atol=gamma(19, U64))
     assert np.argmax(basis(np.array([0.0]))[0]) == 0
     assert np.argmax(basis(np.array([1.0]))[0]) == 9
     assert NormalizedGaussianBasis(10, width=0.05).h == 0.05
@@ -102,10 +105,13 @@ def test_conditioning_hits_points_batched():
     band = dist.covariance_trajectory(z)
     assert band.shape == (50, 3, 3)
     assert band[0].trace() < 1e-9 and band[25].trace() > band[0].trace()
-    # Batched equals one by one.
+    # Batched equals one by one: the same gain (the same solve), the products in other BLAS
+    # shapes; rounding apart (tests/float_bounds_extra.py).
+    cond = promp.conditioner([0.0, 1.0], 1e-10)
     for i in (0, 6):
         single = promp.condition([0.0, 1.0], values[i], 1e-10).mean_trajectory(z)
-        np.testing.assert_allclose(single, traj[i], atol=1e-12)
+        tol = fx.conditioner_mean_slack(cond, values[i][None], z)[0]
+        assert_within(single, traj[i], tol, "one case and the batch")
     # Via point and per-sample covariances.
     via = promp.condition(
         [0.0, 0.5, 1.0],
@@ -115,8 +121,12 @@ def test_conditioning_hits_points_batched():
     np.testing.assert_allclose(
         via.mean_trajectory(np.array([0.5]))[:, 0], values[:, 1] * 0.5, atol=3e-5
     )
+    # Per-sample covariances equal to the scalar one: the same S and the same solve per case
+    # (numpy's batched solve runs LAPACK on each matrix), the gain applied by einsum instead
+    # of a matrix product: rounding apart.
     covs = np.broadcast_to(1e-10 * np.eye(3), (7, 2, 3, 3))
-    np.testing.assert_allclose(promp.condition([0, 1], values, covs).mean, dist.mean, atol=1e-9)
+    tol = fx.conditioner_weight_slack(cond, values)
+    assert_within(promp.condition([0, 1], values, covs).mean, dist.mean, tol, "covariances")
     # A loose end covariance lets the trajectory stay nearer to the prior.
     loose = promp.condition([1.0], ends[:, None] + 1.0, 1e2).mean_trajectory(np.array([1.0]))
     prior_end = promp.distribution.mean_trajectory(np.array([1.0]))
@@ -164,6 +174,8 @@ def test_bad_inputs():
 def test_resample_linear():
     t = np.array([0.0, 1.0, 3.0])
     y = np.array([[0.0, 0, 0], [1.0, 0, 0], [3.0, 0, 0]])
+    # Interpolation of numbers ≤ 3: a few roundings (~1e-15); the default rtol=1e-7 is far
+    # above, and 0 at the first phase is exact.
     np.testing.assert_allclose(resample(t, y, 4)[:, 0], [0.0, 1.0, 2.0, 3.0])
 
 
@@ -176,7 +188,9 @@ def test_trajectory_map_equals_conditioning():
     offset, gain = cond.trajectory_map(z)
     values = rng.normal(0, 0.05, (4, 2, 3))
     via_map = (values.reshape(4, -1) @ gain + offset).reshape(4, 13, 3)
-    np.testing.assert_allclose(via_map, cond(values).mean_trajectory(z), atol=1e-12)
+    # Two float64 evaluations of one affine map (tests/float_bounds_extra.py).
+    tol = fx.conditioner_mean_slack(cond, values, z)
+    assert_within(via_map, cond(values).mean_trajectory(z), tol, "the map and conditioning")
 
 
 def _grouped_demos(rng):
@@ -208,7 +222,7 @@ def test_em_objective_equals_brute_force_log_posterior(which):
         trajs, times = _grouped_demos(rng)
     else:
         trajs, times = _one_sampling_demos(rng, 5, t_len=30)
-    recorded, brute = [], []
+    recorded, brute, rounding = [], [], []
     # Plain EM, so that a fit with max_iter=m + 1 records the objective at the m-th iterate.
     fits = [ProMP(max_iter=m, tol=0.0, acceleration=None).fit(trajs, times) for m in (1, 3)]
     if which == "whitened":
@@ -222,18 +236,34 @@ def test_em_objective_equals_brute_force_log_posterior(which):
         else:
             recorded.append(params.objective_[-1])
         k = params.n_weights
-        loglik = 0.0
+        loglik, error = 0.0, 0.0
         for y, t in zip(trajs, times):
             psi = np.kron(np.eye(3), params.basis(phase_from_time(t)))  # (3T, K), dim-major
             cov = psi @ params.cov_ @ psi.T + params.noise_var_ * np.eye(psi.shape[0])
             loglik += multivariate_normal(psi @ params.mean_, cov).logpdf(y.T.reshape(-1))
+            r = y.T.reshape(-1) - psi @ params.mean_
+            error += fx.spd_rounding(cov, 0.5, 0.5 * r @ np.linalg.solve(cov, r))
         dof = params.prior_dof
-        prior_cov = invwishart(df=dof, scale=params.prior_weight_var_ * (dof + k + 1) * np.eye(k))
+        psi0 = params.prior_weight_var_ * (dof + k + 1) * np.eye(k)
+        prior_cov = invwishart(df=dof, scale=psi0)
         a0 = 0.5 * params.prior_noise_count
         prior_noise = invgamma(a0, scale=a0 * params.prior_noise_var_)
         brute.append(loglik + prior_cov.logpdf(params.cov_) + prior_noise.logpdf(params.noise_var_))
+        trace = np.trace(np.linalg.solve(params.cov_, psi0))
+        error += fx.spd_rounding(params.cov_, 0.5 * (dof + k + 1), 0.5 * trace)
+        # The EM objective's own rounding: the drift estimate of one step, of its size.
+        error += fx.em_drift(params, [phase_from_time(t) for t in times], 1) * (
+            abs(recorded[-1]) + 10 * sum(y.size for y in trajs)
+        )
+        rounding.append(error)
     for i in range(1, len(fits)):
-        assert recorded[i] - recorded[0] == pytest.approx(brute[i] - brute[0], rel=1e-7, abs=1e-6)
+        # Rounding only: the dense log-densities (scipy's eigendecompositions of (3T, 3T)
+        # covariances) and the closed form differ by at most the sum of their bounds, and of
+        # the sums of their terms (|objective| ~ 2e4); far above what happens (~1e-11), while
+        # a wrong term of the objective is off by ≥ 1e-2.
+        sizes = abs(brute[i]) + abs(brute[0]) + abs(recorded[i]) + abs(recorded[0])
+        tol = rounding[i] + rounding[0] + 64 * U64 * sizes
+        assert recorded[i] - recorded[0] == pytest.approx(brute[i] - brute[0], rel=0, abs=tol)
         assert recorded[i] > recorded[0]
 
 
@@ -264,20 +294,32 @@ def test_fit_is_scale_free_and_translation_equivariant():
     s = 1000.0
     mm = ProMP().fit([s * y for y in trajs], times)
     z = np.linspace(0, 1, 30)
+    # EM sees the same centred and scaled data up to a few roundings: the fits drift apart by
+    # rounding only (tests/float_bounds_extra.py: some 1e-10 of the parameters' size for
+    # these 13 steps), in absolute terms for entries near zero; 1e-6 of each number leaves a
+    # wide margin elsewhere, and an absolute prior (the units trap) is off by O(1).
+    drift = fx.em_drift(metres, [phase_from_time(t) for t in times])
+    traj = metres.distribution.mean_trajectory(z)
     np.testing.assert_allclose(
-        mm.distribution.mean_trajectory(z), s * metres.distribution.mean_trajectory(z), rtol=1e-6
+        mm.distribution.mean_trajectory(z),
+        s * traj,
+        rtol=1e-6,
+        atol=2 * drift * s * np.abs(traj).max(),
     )
-    np.testing.assert_allclose(mm.cov_, s**2 * metres.cov_, rtol=1e-6, atol=1e-6 * s**2 * 1e-6)
+    cov_tol = drift * s**2 * np.abs(metres.cov_).max()
+    np.testing.assert_allclose(mm.cov_, s**2 * metres.cov_, rtol=1e-6, atol=cov_tol)
     assert mm.noise_var_ == pytest.approx(s**2 * metres.noise_var_, rel=1e-6)
+    # The data's variance: sums of ~4000 squares (γ_4000 ≈ 4e-13 of them, a few times its
+    # size) apart; the default rel=1e-6 is far above.
     assert mm.n_iter_ == metres.n_iter_ and mm.data_var_ == pytest.approx(s**2 * metres.data_var_)
     shift = np.array([0.3, -0.2, 0.5])
     moved = ProMP().fit([y + shift for y in trajs], times)
-    np.testing.assert_allclose(
-        moved.distribution.mean_trajectory(z),
-        metres.distribution.mean_trajectory(z) + shift,
-        atol=1e-9,
-    )
-    np.testing.assert_allclose(moved.cov_, metres.cov_, rtol=1e-6, atol=1e-14)
+    # Moved by 0.5 m, the centred data differ by roundings of 0.5 m (1e-16 m) and the fits by
+    # their drift, of the movement's size (|mean − centre| < 2 |mean| of the unmoved fit):
+    # some 1e-11 m, below the 1e-9 m here.
+    assert 2 * drift * np.abs(traj).max() < 1e-9
+    np.testing.assert_allclose(moved.distribution.mean_trajectory(z), traj + shift, atol=1e-9)
+    np.testing.assert_allclose(moved.cov_, metres.cov_, rtol=1e-6, atol=cov_tol / s**2)
 
 
 def test_phases_grouped_within_tolerance():
@@ -297,7 +339,10 @@ def test_phases_grouped_within_tolerance():
     apart = ProMP(n_dims=2).fit(trajs, times)
     assert apart.n_groups_ == 2
     exact = ProMP(n_dims=2).fit(trajs, [np.linspace(0, 1, 100)] * 6)
-    np.testing.assert_allclose(fitted.mean_, exact.mean_, atol=1e-12)
+    # Phases equal to rounding: the two fits drift apart by rounding only (one more step's
+    # worth for the basis at phases a few roundings apart).
+    tol = fx.em_drift(exact, None, exact.n_iter_ + 1) * np.abs(exact.mean_).max()
+    np.testing.assert_allclose(fitted.mean_, exact.mean_, rtol=0, atol=tol)
 
 
 def test_array_input_equals_list_input():
@@ -370,13 +415,22 @@ def test_whitened_em_equals_grouped_em(monkeypatch, n_demos, n_dims, max_iter):
     monkeypatch.setattr(promp_module, "_em_grouped", lambda *a: calls.append(1) or real(*a))
     general = ProMP(n_dims=n_dims, max_iter=max_iter).fit(trajs, times)
     assert calls == [1]
+    # The two paths' iterates drift apart by their rounding (tests/float_bounds_extra.py:
+    # each step ≤ γ_K κ of the parameters' size, summed over the steps, both paths); the
+    # objective is a sum of terms within that of their size, as large as n_obs in all.
+    # (The stopping decision is no closer to tol than 1e-6 of it here.)
     assert fast.n_iter_ == general.n_iter_ and fast.converged_ == general.converged_
-    np.testing.assert_allclose(fast.objective_, general.objective_, rtol=1e-10)
-    np.testing.assert_allclose(fast.mean_, general.mean_, rtol=0, atol=1e-12)
+    drift = fx.em_drift(general, [phase_from_time(times[0])])
+    n_obs = sum(y.size for y in trajs)
+    objective_tol = drift * (np.abs(general.objective_) + 10 * n_obs)
+    assert_within(fast.objective_, general.objective_, objective_tol, "objective")
     np.testing.assert_allclose(
-        fast.cov_, general.cov_, rtol=0, atol=1e-9 * np.abs(general.cov_).max()
+        fast.mean_, general.mean_, rtol=0, atol=drift * np.abs(general.mean_).max()
     )
-    assert fast.noise_var_ == pytest.approx(general.noise_var_, rel=1e-9)
+    np.testing.assert_allclose(
+        fast.cov_, general.cov_, rtol=0, atol=drift * np.abs(general.cov_).max()
+    )
+    assert fast.noise_var_ == pytest.approx(general.noise_var_, rel=drift, abs=0)
 
 
 def test_whitening_refuses_singular_or_ill_conditioned_gram():
@@ -427,7 +481,8 @@ def test_squarem_reaches_the_plain_em_optimum_in_fewer_steps(n_demos, n_dims):
     a, b = best_fast.distribution, best_plain.distribution
     scale = np.abs(b.mean_trajectory(z)).max()
     # Plain EM crawls along the slow directions, so even at this tol it is a little short of
-    # the optimum: agreement to 1e-4 of the movement's size.
+    # the optimum: agreement to 1e-4 of the movement's size (a convergence tolerance, not
+    # rounding: their drift is ~1e-9 of it).
     np.testing.assert_allclose(a.mean_trajectory(z), b.mean_trajectory(z), atol=1e-4 * scale)
     np.testing.assert_allclose(
         a.covariance_trajectory(z),
@@ -462,6 +517,7 @@ def test_squarem_extrapolates_a_slow_fixed_point_iteration():
     theta, objective, converged, steps, change = _squarem(evaluate, (np.zeros(2),), 1.0, 200, 1e-12)
     assert converged and steps == len(calls) and 0 <= change < 1e-12
     assert np.all(np.diff(objective) >= 0)
+    # Convergence, not rounding: extrapolating a linear map lands on its fixed point.
     np.testing.assert_allclose(theta[0], target, atol=1e-6)
     evaluate, plain_calls = _toy_evaluate(target, 0.95)
     _, _, plain_converged, *_ = _plain_em(evaluate, (np.zeros(2),), 1.0, 2000, 1e-12)

@@ -131,7 +131,7 @@ def test_first_scene_needs_no_click(scenes, scenario):
     assert proposal.low_confidence() == []
     assert [p.source for p in proposal.landmarks] == ["neck", "line", "line", "tip", "tip"]
     assert (proposal.confidences >= 0.7).all()
-    np.testing.assert_allclose(proposal.as_landmarks().as_array(), proposal.positions)
+    np.testing.assert_array_equal(proposal.as_landmarks().as_array(), proposal.positions)
 
 
 @pytest.mark.parametrize("scenario", SCENARIOS)
@@ -409,7 +409,10 @@ def test_npz_round_trip_proposes_the_same(tmp_path, scenes):
     cloud, labels, camera = load_cloud_npz(path)
     proposer = GeometricProposer()
     direct = proposer.propose(scene.cloud, scene.labels, scene.camera)
-    np.testing.assert_allclose(proposer.propose(cloud, labels, camera).positions, direct.positions)
+    # The file keeps every number: the same computation on the same numbers.
+    np.testing.assert_array_equal(
+        proposer.propose(cloud, labels, camera).positions, direct.positions
+    )
 
 
 def test_npz_is_not_overwritten_without_force(tmp_path, small_scene):

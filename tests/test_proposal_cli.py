@@ -66,11 +66,13 @@ def test_scene_and_demo(capsys, scene_files, sim_policy_dir):
     assert len(result["trajectory"]) == 50 and len(result["endpoint"]) == 3
     proposal = result["proposal"]
     assert proposal["labels_from"] == "segmentation image" and proposal["low_confidence"] == []
-    # DKMP ran on the proposed landmarks ...
-    np.testing.assert_allclose(_landmarks(result), _positions(proposal))
+    # DKMP ran on the proposed landmarks (the same numbers, written out twice) ...
+    np.testing.assert_array_equal(_landmarks(result), _positions(proposal))
     # ... which are those of the Python API, within 3 mm of the exact ones here.
     demo, camera = scene_files["data"].demos[0], scene_files["camera"]
     expected = GeometricProposer().propose(demo.point_cloud, demo.segmentation, camera)
+    # The same proposer on the same cloud (read back exactly), in another call: the products
+    # may round differently (~1e-16 of 1 m); 1e-9 leaves room, a wrong point is off by mm.
     np.testing.assert_allclose(_positions(proposal), expected.positions, atol=1e-9)
     assert np.linalg.norm(_landmarks(result) - demo.landmarks_exact, axis=1).max() < 0.003
     # The table on stderr: one line per landmark, none to click.
@@ -95,7 +97,7 @@ def test_cloud_npz(capsys, scene_files, sim_policy_dir, tmp_path):
     demo = scene_files["data"].demos[0]
     view = Viewpoint(scene_files["camera"].position)
     expected = GeometricProposer().propose(demo.point_cloud, scene_files["labels0"], view)
-    np.testing.assert_allclose(_landmarks(result), expected.positions, atol=1e-9)
+    np.testing.assert_allclose(_landmarks(result), expected.positions, atol=1e-9)  # as above
     # An existing --out is kept without --force.
     code, out, err = _run(
         capsys, "--model", sim_policy_dir, "--propose", "--cloud", scene_files[0],
@@ -136,7 +138,7 @@ def test_accept_low_confidence(capsys, scene_files, sim_policy_dir):
     assert code == EXIT_OK, err
     result = json.loads(out)
     assert "start" in result["proposal"]["low_confidence"]
-    np.testing.assert_allclose(_landmarks(result), _positions(result["proposal"]))
+    np.testing.assert_array_equal(_landmarks(result), _positions(result["proposal"]))
     assert "warning: predicting with start" in err and "(--accept-low-confidence)" in err
 
 

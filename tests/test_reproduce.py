@@ -144,13 +144,14 @@ def test_interval_is_the_t_interval_of_the_seeds(reproduction):
     for e in summary["results"]:
         values = [m["endpoint_mm"] for m in e["per_seed"]]
         mean, half = t_interval(values)
-        assert e["endpoint_mm"] == pytest.approx(mean)
-        assert e["endpoint_mm_ci95"] == pytest.approx(half)
+        # The same function of the same numbers: the same results.
+        assert e["endpoint_mm"] == mean
+        assert e["endpoint_mm_ci95"] == half
 
 
 def test_t_interval_by_hand():
     mean, half = t_interval([1.0, 2.0, 3.0, 4.0, 5.0])
-    # s = sqrt(2.5), t(0.975, 4) = 2.7764451
+    # s = sqrt(2.5), t(0.975, 4) = 2.7764451 (8 digits: the default rel=1e-6 is the table's)
     assert mean == 3.0 and half == pytest.approx(2.7764451 * math.sqrt(2.5) / math.sqrt(5))
     # s = sqrt(2), t(0.95, 1) = 6.3137515: half-width 6.3137515 * sqrt(2) / sqrt(2)
     assert t_interval([1.0, 3.0], level=0.9)[1] == pytest.approx(6.3137515)

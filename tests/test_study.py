@@ -20,6 +20,7 @@ def test_balanced_subset_and_interval():
     assert balanced_subset(demos, 10, np.random.default_rng(0)) == sub  # seeded
     assert balanced_subset(demos, 1000, np.random.default_rng(0)) == list(demos)
     mean, half = t_interval([1.0, 2.0, 3.0])
+    # t(0.975, 2) = 4.303 as tabulated (to 4 digits: rel=1e-3 is the table's, not rounding).
     assert mean == 2.0 and half == pytest.approx(4.303 * 1.0 / np.sqrt(3), rel=1e-3)
 
 

@@ -13,7 +13,8 @@ from dkmp.uncertainty import ConformalRegion, chi3_quantile
 
 
 def test_chi3_quantile():
-    # Known values of the chi-square distribution with 3 degrees of freedom.
+    # Known values of the chi-square distribution with 3 degrees of freedom, as tabulated (to
+    # four decimals; the bisection itself is good to ~1e-14).
     assert chi3_quantile(0.9) == pytest.approx(6.2514, abs=1e-4)
     assert chi3_quantile(0.5) == pytest.approx(2.3660, abs=1e-4)
 
@@ -36,14 +37,17 @@ def test_conformal_coverage_on_a_known_problem(coverage):
     hit = (errors <= region.radius(scores)).mean()
     assert coverage - 0.02 <= hit <= coverage + 0.03, hit
     assert region.radius(4.0) > 2 * region.radius(0.5)
-    # The Gaussian with the same radius has that coverage too.
+    # The Gaussian with the same radius has that coverage too: radius / root · root, two
+    # roundings (the same root: the same bisection), far within the default rel=1e-6.
     std = region.gaussian_std(2.0)
     assert region.radius(2.0) == pytest.approx(std * math.sqrt(chi3_quantile(coverage)))
 
 
 def test_few_calibration_cases_fall_back_to_the_largest():
     region = ConformalRegion.fit(np.array([0.001, 0.002, 0.003]), np.ones(3), 0.9)
-    assert region.guaranteed_coverage == pytest.approx(3 / 4)
+    assert region.guaranteed_coverage == 3 / 4  # rank / (n + 1), exact in binary
+    # 0.003 / (1 + 1) · (1 + 1): a division and a product by 2, exact up to one rounding of
+    # 0.003's decimal (the default rel=1e-6 is far above).
     assert region.radius(1.0) == pytest.approx(0.003)
 
 
@@ -55,7 +59,8 @@ def test_policy_band_is_calibrated(trained_policy, toy_phantom):
     # Few test scenes here: the coverage is reported by `dkmp study`; here the mechanics.
     assert pred.endpoint_radius.shape == (len(test),) and (pred.endpoint_radius > 0).all()
     assert (errors <= pred.endpoint_radius).mean() >= 0.5
-    # The band at the end of the trajectory is that spread, not a fixed 1 mm.
+    # The band at the end of the trajectory is that spread, not a fixed 1 mm (within 10 %:
+    # the conditioned covariance adds to it, not rounding).
     np.testing.assert_allclose(pred.std[:, -1].min(axis=1), pred.endpoint_std, rtol=0.1)
     d = trained_policy.predict(pts[0]).to_dict()
     assert d["endpoint_region_radius"] > 0.001

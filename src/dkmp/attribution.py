@@ -77,29 +77,34 @@ class Attribution:
             return np.zeros(len(FEATURE_NAMES))
         return self.per_feature[:, axis] / change
 
-    def _clause(self, axis: int) -> str:
+    def _clause(self, axis: int) -> tuple[str, str]:
+        """How far the endpoint moves along ``axis`` against the baseline's, and the features
+        that moved it most, each with its own signed contribution in millimetres (a feature
+        pulling the other way is said so, instead of a share beyond 100 %)."""
         diff = self.endpoint[axis] - self.baseline_endpoint[axis]
-        word = _AXES[axis][0 if diff > 0 else 1]
-        shares = self.shares(axis)
-        order = np.argsort(-shares)
-        main = [k for k in order if shares[k] > 0.15][:2] or [int(order[0])]
-        reasons = " and ".join(
-            f"{FEATURE_GIST[FEATURE_NAMES[k]]}, {100 * shares[k]:.0f} %" for k in main
+        sign = 1.0 if diff >= 0 else -1.0
+        word = _AXES[axis][0 if diff >= 0 else 1]
+        mm = self.per_feature[:, axis] * 1000.0 * sign  # positive: towards ``word``
+        order = np.argsort(-np.abs(mm))
+        main = [int(k) for k in order[:2] if abs(mm[k]) >= 0.5] or [int(order[0])]
+        reasons = "; ".join(
+            f"{FEATURE_GIST[FEATURE_NAMES[k]]} {abs(mm[k]):.0f} mm "
+            + (word if mm[k] >= 0 else f"the other way ({_AXES[axis][1 if diff >= 0 else 0]})")
+            for k in main
         )
         return f"{abs(diff) * 1000:.0f} mm further {word}", reasons
 
     def sentence(self) -> str:
         """What makes this retraction differ from the average one, in words: the lateral
-        direction first (it depends on where the next cut is), then the largest other change.
-        Shares are signed (features pulling the other way make others exceed 100 %)."""
+        direction first (it depends on where the next cut is), then the largest other change,
+        each with the features that moved it most and by how many millimetres."""
         diff = self.endpoint - self.baseline_endpoint
         how, why = self._clause(0)
-        text = f"The retraction goes {how} than for the average training scene, mostly "
-        text += f"because of {why}."
+        text = f"The retraction goes {how} than for the average training scene: {why}."
         dominant = int(np.argmax(np.abs(diff)))
         if dominant != 0 and abs(diff[dominant]) > 2 * abs(diff[0]):
             how, why = self._clause(dominant)
-            text += f" It also ends {how}, mostly because of {why}."
+            text += f" It also ends {how}: {why}."
         return text
 
     def to_dict(self) -> dict:

@@ -36,7 +36,8 @@ def test_execute_writes_the_outcome_record_and_figures(sim_policy_dir, tmp_path,
     assert record["force_limit_N"] == 4.0
     assert record["final_force_N"] <= 1.05 * record["force_limit_N"]
     assert record["frame"] == "base" and record["prediction"]["frame"] == "scene"
-    # The executed path in both frames, one transform apart.
+    # The executed path in both frames, one transform apart: there and back, 3-term float64
+    # products of coordinates under 2 m (~1e-15 m); 1e-9 leaves room.
     base_from_scene = RigidTransform.from_dict(record["base_from_scene"])
     np.testing.assert_allclose(
         base_from_scene.apply(np.array(record["positions_scene"])),
@@ -45,7 +46,7 @@ def test_execute_writes_the_outcome_record_and_figures(sim_policy_dir, tmp_path,
     )
     # The executor started on the prediction, shifted to start at the tool.
     planned = np.array(record["prediction"]["trajectory_base"])
-    np.testing.assert_allclose(planned, np.array(record["trajectory"]))
+    np.testing.assert_array_equal(planned, np.array(record["trajectory"]))  # kept as given
     assert np.linalg.norm(planned[0] - np.array(record["positions"][0])) < 1e-6
     assert record["prediction"]["predict_ms"] > 0
     assert (out / "outcome.png").stat().st_size > 10_000

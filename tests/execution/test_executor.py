@@ -35,6 +35,8 @@ def test_stops_at_the_force_limit_within_one_control_step(scenario, a, b):
     assert out.distance_m > 0.02 and out.frame == "base"
     # Within the speed and acceleration limits of the time law.
     safety = safety_config(scenario)
+    # Recomputed from positions under 1 m: differences within ~2e-16 m, so speeds within
+    # ~1e-13 m/s and accelerations within ~1e-10 m/s² of the law's; the slack is far above.
     speed = np.linalg.norm(np.diff(out.commanded, axis=0), axis=1) / robot.period
     assert speed.max() <= safety.max_speed + 1e-9
     assert np.abs(np.diff(speed)).max() / robot.period <= safety.max_acceleration + 1e-6
@@ -47,6 +49,8 @@ def test_continues_along_the_retraction_vector_when_the_end_comes_first():
     assert out.stop_reason == "force_limit" and out.reached_end
     beyond = out.positions[-1] - trajectory[-1]
     along = float(beyond @ retraction_vector(trajectory))
+    # On the line: the end plus a multiple of the unit vector, a few roundings of 0.5 m
+    # (~1e-16 m) off it; 1e-6 is far above, a turn off the line shows in millimetres.
     assert along > 0.005 and np.linalg.norm(beyond - along * retraction_vector(trajectory)) < 1e-6
     # Softer still: the continuation ends after max_extra_distance below the limit.
     softer = FakeTissueRobot(a=50.0, b=1.0)
@@ -177,10 +181,11 @@ def test_outcome_record_and_plot(tmp_path):
     )
     demo.validate()
     assert demo.extra["outcome"]["stop_reason"] == "force_limit"
-    np.testing.assert_allclose(demo.positions, out.positions)
+    np.testing.assert_array_equal(demo.positions, out.positions)  # a copy
 
 
 def test_path_arc_length_interpolation():
+    # Small integers and halves: exact in binary, or within an ulp (the defaults are far above).
     path = Path.of(np.array([[0, 0, 0], [1, 0, 0], [1, 0, 0], [1, 2, 0]], float))
     assert path.length == pytest.approx(3.0)
     np.testing.assert_allclose(path.at(2.0), [1, 1, 0])
@@ -220,7 +225,7 @@ def test_a_guide_runs_under_the_same_limit_and_ends_at_its_goal():
     assert out.stop_reason == "force_limit" and robot.holds == 1
     assert safety.force_limit <= out.final_force_N <= 1.05 * safety.force_limit
     # The record's trajectory is what was commanded (the guide had no path up front).
-    np.testing.assert_allclose(out.trajectory, out.commanded)
+    np.testing.assert_array_equal(out.trajectory, out.commanded)
     short = FakeTissueRobot(a=3000.0, b=20.0)
     out = Executor(short, safety, AutoTrigger()).run(_LineGuide(0.02 * dt, n=10))
     assert out.stop_reason == "goal_reached" and out.ok and "done at" in out.message
@@ -283,4 +288,5 @@ def test_a_nan_reading_leaves_the_peak_force_of_the_finite_ones_to_rate():
     out = _run(robot)
     assert out.fault == "nan_force" and not np.isfinite(np.linalg.norm(out.forces[-1]))
     finite = np.linalg.norm(out.forces[:-1], axis=1)
+    # The same magnitudes, an ulp apart at most if taken another way (rel=1e-6 is far above).
     assert out.peak_force_N == pytest.approx(finite.max()) and np.isfinite(out.peak_force_N)

@@ -144,6 +144,7 @@ def test_sticks_and_triggers_give_a_proportional_velocity_with_a_dead_zone(pad, 
     fifo.send(axis(ABS_X, 120), axis(ABS_Y, -120))  # 0.12 each, 0.17 radially: just outside
     (v,) = velocities(pad.poll(0.0))
     r = np.hypot(0.12, 0.12)
+    # Commands carry velocities rounded to 6 decimals (±5e-7).
     assert v == pytest.approx((0.12 / r * (r - 0.15) / 0.85,) * 2 + (0.0,), abs=1e-6)
     fifo.send(axis(ABS_X, 1000), axis(ABS_Y, -1000), axis(ABS_RZ, 1000))  # + right trigger
     assert velocities(pad.poll(0.0)) == [(0.5, 0.5, 0.707107)]  # shortened to length 1
@@ -163,7 +164,8 @@ def test_the_kernels_ranges_are_assumed_without_absinfo(fifo):
     gamepad = GamepadInput(EventReader(fifo.path), dead_zone=0.0, full_scale=0.5)
     fifo.send(axis(ABS_X, 32767), axis(ABS_Y, -32768), axis(ABS_RZ, 255))  # Xbox 360 ranges
     (v,) = velocities(gamepad.poll(0.0))
-    assert np.linalg.norm(v) == pytest.approx(0.5, abs=1e-6)  # full_scale: half the limit
+    # Velocities rounded to 6 decimals (±5e-7 each): full_scale, half the limit.
+    assert np.linalg.norm(v) == pytest.approx(0.5, abs=1e-6)
     assert np.allclose(v, (0.25, 0.25, 0.353553), atol=1e-5)  # the stick's corner is 1 long
     gamepad.close()
     with pytest.raises(InputError, match="dead_zone"):
@@ -250,6 +252,8 @@ def test_the_guide_follows_the_stick_within_the_speed_limit(pad, fifo):
     fifo.send(axis(ABS_X, 575))  # half speed to the right
     points = [guide.next_target(np.zeros(3), np.zeros(3)) for _ in range(300)]
     assert np.allclose(guide.wanted, (0.5 * 0.95 * limit, 0, 0))
+    # Speeds from differences of points under 0.1 m: within ~1e-14 m/s of the guide's own,
+    # far inside the defaults and the 1e-9 slack.
     speeds = np.linalg.norm(np.diff(points, axis=0), axis=1) / dt
     assert speeds[-1] == pytest.approx(0.5 * 0.95 * limit)  # reached after the ramp
     assert np.abs(np.diff(speeds)).max() <= 0.1 * dt + 1e-9  # within the acceleration limit

@@ -132,6 +132,7 @@ def test_wilson_interval_matches_scipy():
 
     for k, n in [(32, 35), (48, 52), (0, 5), (5, 5), (3, 7)]:
         ci = binomtest(k, n).proportion_ci(method="wilson")
+        # Two evaluations of one closed form (~1e-16 apart); abs=1e-6 leaves room.
         assert wilson_interval(k, n) == pytest.approx((ci.low, ci.high), abs=1e-6)
     assert wilson_interval(0, 0) == (0.0, 1.0)
     with pytest.raises(InputError):

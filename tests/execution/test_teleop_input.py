@@ -56,11 +56,12 @@ def test_guide_steps_velocity_within_the_limits_and_ends():
     guide = TeleopGuide(session, np.eye(3), max_speed=0.025, max_acceleration=0.1, speed_step=0.01)
     guide.begin(np.ones(3), 0.002)
     points = [guide.next_target(np.zeros(3), np.zeros(3)) for _ in range(400)]
+    # Speeds from differences of points near 1 m: within ~1e-13 m/s of the guide's own.
     steps = np.linalg.norm(np.diff(points, axis=0), axis=1) / 0.002
     assert steps.max() <= 0.95 * 0.025 + 1e-9  # below the executor's speed limit
     assert np.abs(np.diff(steps)).max() <= 0.1 * 0.002 + 1e-9  # within the acceleration limit
     v = (points[-1] - points[-2]) / 0.002
-    assert v[2] > 0 and v[0] > 0 and abs(v[1]) < 1e-12
+    assert v[2] > 0 and v[0] > 0 and v[1] == 0.0  # nothing ever added along y: exactly
     session.commands = [Command("end")]
     assert guide.next_target(np.zeros(3), np.zeros(3)) is None and guide.ending == "end"
 

@@ -51,7 +51,7 @@ def test_overshoot_and_back_swing_of_a_real_prediction_are_dropped():
     traj = np.vstack([head, REAL_TAIL_MM]) * 1e-3
     kept = trim_settling_tail(traj)
     assert 80 < len(kept) <= 93  # the swing back (from point 94 on) and the slow end go
-    assert np.allclose(kept, traj[: len(kept)])
+    np.testing.assert_array_equal(kept, traj[: len(kept)])  # a prefix, copied
     # The continuation goes on the way the retraction went, not back down.
     before = traj[85] - traj[80]
     direction = retraction_vector(kept)

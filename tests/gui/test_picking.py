@@ -42,7 +42,8 @@ def test_a_click_at_a_points_pixel_picks_it(surface):
         origin, direction = cam.ray(pixel)
         hit = pick(surface, origin, direction, cam.focal_px)
         assert hit is not None
-        # The point itself or a neighbour on the same (visible) surface, within 0.5 mm.
+        # The point itself or a neighbour on the same (visible) surface, within 0.5 mm (the
+        # grid's spacing; 1e-9 m of slack for the roundings of the spacing's own sum).
         assert np.linalg.norm(hit.point - top[k]) <= 0.0005 + 1e-9
         assert hit.point[2] == 0.0  # never the hidden layer behind
 
@@ -81,6 +82,8 @@ def test_projection_and_ray_agree_and_follow_the_opencv_axes():
     rng = np.random.default_rng(1)
     points = rng.uniform(-0.05, 0.05, (20, 3))
     pixels, depth = cam.project(points)
+    # float64 there and back (a few roundings of 0.5 m and 1000 px, ~1e-13 relative): far
+    # inside np.allclose's 1e-5; a wrong axis is off by centimetres.
     for p, px, d in zip(points, pixels, depth):
         origin, direction = cam.ray(px)
         assert np.allclose(origin + d / (direction @ cam.rotation[:, 2]) * direction, p)
@@ -128,7 +131,8 @@ def test_a_bad_camera_is_refused():
 
 def test_a_dragged_marker_lands_on_the_nearest_cloud_point(surface):
     k, point, distance = nearest_point(surface, [0.01012, -0.0203, 0.004])
-    assert np.allclose(point, surface[k]) and point[2] == 0.0
+    np.testing.assert_array_equal(point, surface[k])  # the cloud's point itself
+    assert point[2] == 0.0
     assert distance == pytest.approx(np.linalg.norm(point - [0.01012, -0.0203, 0.004]))
     with pytest.raises(InputError, match="empty"):
         nearest_point(np.zeros((0, 3)), [0, 0, 0])

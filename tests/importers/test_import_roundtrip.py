@@ -17,6 +17,7 @@ pytest.importorskip("rosbags")
 
 import bagkit  # noqa: E402
 from bagcase import RATE, TOPIC_MAP, labels_content  # noqa: E402
+from float_bounds import U64, assert_within  # noqa: E402
 
 from dkmp import __version__  # noqa: E402
 from dkmp.importers.rosbag import import_bag  # noqa: E402
@@ -26,6 +27,11 @@ TF_POSE_MAP = TOPIC_MAP.replace('topic = "/tool_pose"', 'tf_frame = "grasper_tip
 
 
 def assert_same(imported, original, *, positions=1e-12, forces=1e-12, image=True) -> None:
+    """The bag keeps float64 values and integer nanosecond stamps: on the 25 Hz grid the
+    stamps are exact, and the values come back as stored or through a float64 transform of
+    coordinates under 2 m (a few roundings, ~1e-15); 1e-12 leaves room.  The cloud is float32
+    both ways (xyz within u₃₂ ≈ 6e-8 of 1 m; a colour k/255 rounded once or twice, at most an
+    ulp, 6e-8, apart)."""
     assert imported.time.shape == original.time.shape
     np.testing.assert_allclose(imported.time, original.time, rtol=0, atol=1e-12)
     np.testing.assert_allclose(imported.positions, original.positions, rtol=0, atol=positions)
@@ -98,7 +104,8 @@ def test_other_rates_interpolate_linearly(setup_factory, demos, rate):
     for got, want in zip(import_bag(s.bag, s.topics).dataset.demos, demos):
         end = want.time[-1]
         t = np.arange(0, end + 1e-9, 1 / rate)
-        # The last sample is the demonstration's end (moved onto it when within 0.1 period).
+        # The last sample is the demonstration's end (moved onto it when within 0.1 period),
+        # as an integer nanosecond stamp: within 0.5 ns.
         t = np.append(t, end) if end - t[-1] > 0.1 / rate else np.append(t[:-1], end)
         np.testing.assert_allclose(got.time, t, rtol=0, atol=1e-9)
         for name in ("positions", "forces"):
@@ -239,15 +246,19 @@ def test_off_grid_recording_keeps_its_endpoint(setup_factory):
         d.point_cloud[:, 3:] = np.round(d.point_cloud[:, 3:] * 255) / 255
     s = setup_factory(demos=originals)
     for got, want in zip(import_bag(s.bag, s.topics).dataset.demos, originals):
+        # Stamps are integer nanoseconds: each time within 0.5 ns of its own.
         assert np.diff(got.time)[:-1] == pytest.approx(1 / RATE, abs=1e-9)
         assert got.time[-1] == pytest.approx(want.time[-1], abs=1e-9)
         np.testing.assert_allclose(got.positions[-1], want.positions[-1], rtol=0, atol=1e-12)
-        # Linear interpolation of the original, up to the 1 ns rounding of the stamps.
-        for name, atol in (("positions", 1e-10), ("forces", 1e-8)):
-            ref = np.stack(
-                [np.interp(got.time, want.time, getattr(want, name)[:, k]) for k in range(3)], 1
-            )
-            np.testing.assert_allclose(getattr(got, name), ref, rtol=0, atol=atol)
+        # Linear interpolation of the original, up to the stamps' rounding: the nodes and
+        # the query each within 0.5 ns, so the interpolant within 1 ns times the steepest
+        # slope (plus a few roundings of the values).
+        for name in ("positions", "forces"):
+            values = getattr(want, name)
+            slope = np.abs(np.diff(values, axis=0) / np.diff(want.time)[:, None]).max(axis=0)
+            atol = 1e-9 * slope + 8 * U64 * np.abs(values).max(axis=0)
+            ref = np.stack([np.interp(got.time, want.time, values[:, k]) for k in range(3)], 1)
+            assert_within(getattr(got, name), ref, atol, name)
 
 
 @pytest.mark.parametrize("storage, suffix", [("sqlite3", ".db3"), ("mcap", ".mcap")])

@@ -10,6 +10,7 @@ import pytest
 pytest.importorskip("rosbags")
 
 import bagkit  # noqa: E402
+from float_bounds import U32, U64  # noqa: E402
 
 from dkmp.errors import DatasetError  # noqa: E402
 from dkmp.frames import quaternion_matrix  # noqa: E402
@@ -31,11 +32,17 @@ def yaw_q(angle):
 
 
 def test_slerp_turns_at_constant_rate():
+    # First order: the dot product within 4u, its arccos (sin 0.6 ≈ 0.56) within 8u, the
+    # weights (sines over a sine) within 4u, the sum and the normalization 2u each, the
+    # reference's sine and cosine u: within ~20u ≈ 2e-15 of each other; 4e-15 leaves room.
     q = slerp(yaw_q(0.2), yaw_q(1.4), np.array([0.25]))
-    np.testing.assert_allclose(q, yaw_q(0.5), atol=1e-15)
-    # q and -q are one rotation: slerp takes the short way.
+    np.testing.assert_allclose(q, yaw_q(0.5), rtol=0, atol=36 * U64)
+    # q and -q are one rotation: slerp takes the short way.  The matrix's entries move by at
+    # most 4 |δq| (quadratic in q), and their formula adds 4u.
     q = slerp(yaw_q(0.2), -yaw_q(0.6), np.array([0.5]))
-    np.testing.assert_allclose(quaternion_matrix(q), quaternion_matrix(yaw_q(0.4)), atol=1e-15)
+    np.testing.assert_allclose(
+        quaternion_matrix(q), quaternion_matrix(yaw_q(0.4)), rtol=0, atol=(4 * 36 + 8) * U64
+    )
 
 
 def test_chained_lookup_interpolates_and_meets_at_the_common_ancestor():
@@ -49,11 +56,15 @@ def test_chained_lookup_interpolates_and_meets_at_the_common_ancestor():
     buf.add_static("base", "camera", [0, 2, 0], yaw_q(np.pi)[0], "/tf_static")
     rot, trans = buf.lookup("base", "tip", np.array([NS // 2]))
     angle = np.pi / 4
+    # Interpolated halfway and turned: a few roundings of numbers ≤ 1 (the default rtol=1e-7
+    # is far above; z stays exactly 0 through a turn about z).
     np.testing.assert_allclose(trans[0], [0.5 + 0.1 * np.cos(angle), 0.1 * np.sin(angle), 0])
-    # tip in camera: through the common ancestor 'base'.
+    # tip in camera: through the common ancestor 'base'.  Two float64 compositions of the
+    # transforms (3-term products, a subtraction) of coordinates under 2 m: each within ~8u of
+    # 2 m of the exact value.
     rot_c, trans_c = buf.lookup("camera", "tip", np.array([NS // 2]))
     expected = quaternion_matrix(yaw_q(np.pi))[0].T @ (trans[0] - [0, 2, 0])
-    np.testing.assert_allclose(trans_c[0], expected, atol=1e-15)
+    np.testing.assert_allclose(trans_c[0], expected, rtol=0, atol=2 * 8 * U64 * 2.0)
     assert buf.dynamic_stamps("camera", "tip").tolist() == [0, NS]
 
 
@@ -198,8 +209,10 @@ def test_cloud_drops_points_without_depth_and_unpacks_colours():
     xyz = np.array([[0.1, 0.2, 0.3], [1.0, -1.0, 2.0]])
     rgb = np.array([[1.0, 0.0, 0.5], [0.2, 0.4, 0.6]])
     got_xyz, got_rgb = messages.cloud_points(bagkit.cloud_msg(0, "cam", xyz, rgb), "/cloud")
-    np.testing.assert_allclose(got_xyz, xyz, atol=1e-7)
-    np.testing.assert_allclose(got_rgb, np.round(rgb * 255) / 255, atol=1e-7)
+    # The message holds float32: each coordinate within u₃₂ of itself; a colour k/255 is
+    # rounded to float64, then to float32.
+    np.testing.assert_allclose(got_xyz, xyz, rtol=U32, atol=0)
+    np.testing.assert_allclose(got_rgb, np.round(rgb * 255) / 255, rtol=U32 + 2 * U64, atol=0)
     assert got_rgb.dtype == np.float32
 
 

@@ -29,8 +29,9 @@ def _robot(**kw):
 def test_adapter_runs_a_whole_retraction_with_the_same_executor():
     robot, arm, clock = _robot()
     tip, rotation = robot.tool_pose()
-    np.testing.assert_allclose(tip, [0.45, 0.0, 0.0], atol=1e-12)
-    np.testing.assert_allclose(rotation @ [0, 0, 1], [0, 0, -1], atol=1e-12)
+    # Exactly: the quaternion (1, 0, 0, 0) gives a rotation of 0s and ±1s, and 0.3 − 0.3 = 0.
+    np.testing.assert_array_equal(tip, [0.45, 0.0, 0.0])
+    np.testing.assert_array_equal(rotation @ [0, 0, 1], [0, 0, -1])
     arm.anchor = tip.copy()  # grasped here
     trajectory = tip + np.linspace(0, 0.06, 50)[:, None] * np.array([0.0, 0.6, 0.8])
     trigger = ManualTrigger()
@@ -43,12 +44,14 @@ def test_adapter_runs_a_whole_retraction_with_the_same_executor():
     # 2.5 N on a 60 N/m spring: about 42 mm, the tip on the trajectory's line.
     assert out.distance_m == pytest.approx(2.5 / 60.0, abs=0.002)
     assert arm.stopped == 1 and len(arm.moves) > 100
-    # Streamed at the control period on the robot's clock (franky fills in the 1 kHz).
+    # Streamed at the control period on the robot's clock (franky fills in the 1 kHz): times
+    # summed period by period, so their differences are a period to roundings of the clock's
+    # few seconds (~1e-15 s; rel=1e-6 of a period is far above).
     assert np.diff(out.times).max() == pytest.approx(robot.control_period, rel=1e-6)
     assert clock.t == pytest.approx(out.times[-1], abs=0.02)
     # Every target kept the starting orientation and put the tip on the path.
     last = arm.moves[-2]
-    np.testing.assert_allclose(last.target.quaternion, [1, 0, 0, 0])
+    np.testing.assert_array_equal(last.target.quaternion, [1, 0, 0, 0])  # the one read, kept
 
 
 def test_adapter_faults_and_refusals():
@@ -82,5 +85,5 @@ def test_external_wrench_source_is_used_and_stamped():
 
     robot, _, clock = _robot(wrench_source=sensor)
     reading = robot.wrench()
-    assert calls and reading.magnitude == pytest.approx(1.5)
-    assert reading.stamp == pytest.approx(123.0 - 0.0)
+    assert calls and reading.magnitude == 1.5  # √(1.5²) = √2.25, exact
+    assert reading.stamp == 123.0 - 0.0

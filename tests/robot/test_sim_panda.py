@@ -91,6 +91,8 @@ def test_mujoco_model_matches_numpy_kinematics():
         )
         position, rotation = panda.tip_pose()
         worst = max(worst, np.linalg.norm(position - tip[:3, 3]))
+        # Two float64 chains of ten transforms (MuJoCo's quaternions, numpy's matrices) of
+        # links under 1 m: some 1e-14 apart; 1e-9 leaves room, a wrong link is off by mm.
         np.testing.assert_allclose(rotation, tip[:3, :3], atol=1e-9)
     assert worst < 1e-9
 
@@ -128,6 +130,7 @@ def test_coexists_with_a_degree_scene_and_a_second_arm():
     left = sp.add_panda(spec, (-0.8, 0.0, 0.0), prefix="left_")
     right = sp.add_panda(spec, (0.8, 0.0, 0.0), sp.rotation_z(np.pi), prefix="right_")
     model = spec.compile()
+    # MuJoCo's conversion and numpy's: x · π / 180 either way, an ulp or two apart.
     np.testing.assert_allclose(model.joint("hinge").range, np.radians([-90, 90]))
     for handle in (left, right):
         np.testing.assert_allclose(model.joint(handle.joints[3]).range, (-3.0718, -0.0698))
@@ -205,7 +208,8 @@ def test_unreachable_target_stops_at_the_margin_and_reports_it():
         hard.append(pk.PANDA_LIMITS.clearance(panda.joint_positions()).min())
         commanded.append(pk.PANDA_LIMITS.clearance(panda.commanded_joint_positions()).min())
     health = panda.health()
-    assert min(commanded) >= margin - 1e-12  # the command never crosses the margin
+    # The command never crosses the margin (clipped to it: roundings of ~3 rad, ~1e-15).
+    assert min(commanded) >= margin - 1e-12
     assert min(hard) > 0.0  # the arm never reaches a datasheet limit
     assert health.near_limit and health.clamped and not health.ok
     assert health.joints_near_limit
@@ -263,6 +267,8 @@ def test_known_external_force_is_read(integrator, timestep):
     # The sensor frame is the same wrench, rotated.
     rotation = data.site_xmat[model.site(handle.sensor_site).id].reshape(3, 3)
     f_sensor, t_sensor = panda.wrench("sensor")
+    # R (Rᵀ f): two 3-term products and R orthonormal to a few roundings, of |f| < 4 N and
+    # |t| < 1 N m: within ~1e-14; 1e-12 leaves room.
     np.testing.assert_allclose(rotation @ f_sensor, measured, atol=1e-12)
     np.testing.assert_allclose(rotation @ t_sensor, torque, atol=1e-12)
     # The integral action holds the tip in place against the load.

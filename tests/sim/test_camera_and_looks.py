@@ -112,7 +112,9 @@ def test_clicks_land_on_the_cloud_near_the_landmarks(scene_and_frame):
     err_noisy = np.linalg.norm(noisy - exact, axis=1)
     assert err_aimed.max() < 0.008  # a tip's centre is clicked on its surface, 3 mm in front
     assert err_noisy.mean() > err_aimed.mean()
-    for p in noisy:  # every click is a point of the cloud
+    # Every click is a point of the cloud: one of its points (float32, widened exactly), so
+    # at distance 0, or a float32 rounding of it (~1e-8 m); 1e-6 leaves room.
+    for p in noisy:
         assert np.min(np.linalg.norm(cloud[:, :3] - p, axis=1)) < 1e-6
 
 

@@ -115,7 +115,8 @@ def test_reset_returns_to_the_built_state():
     _pull(scene, (0, 0.3, 1), 0.02)
     scene.cut()
     scene.reset()
-    np.testing.assert_allclose(scene.landmarks, marks, atol=1e-9)
+    # The state restored, the same kinematics of it: the same numbers.
+    np.testing.assert_array_equal(scene.landmarks, marks)
 
 
 def test_stored_model_replays_the_state():
@@ -131,7 +132,7 @@ def test_stored_model_replays_the_state():
     data = mujoco.MjData(model)
     mujoco.mj_resetDataKeyframe(model, data, 0)
     mujoco.mj_forward(model, data)
-    np.testing.assert_allclose(data.qpos, scene.data.qpos)
+    np.testing.assert_array_equal(data.qpos, scene.data.qpos)  # the keyframe holds them exactly
     np.testing.assert_array_equal(data.eq_active, scene.data.eq_active)
 
 
@@ -187,7 +188,7 @@ def test_the_expert_pulls_through_the_executor_and_its_faults_stop_it(monkeypatc
     assert len(runs) == 1 and runs[0].stop_reason in ("force_limit", "goal_reached")
     # The recording is the executor's, sampled at the expert's rate, plus the settling.
     per_sample = 4  # 25 Hz of 5 ms steps, checked every 2 steps
-    np.testing.assert_allclose(
+    np.testing.assert_array_equal(  # copied samples
         rec.positions[: len(runs[0].positions[::per_sample])], runs[0].positions[::per_sample]
     )
     assert len(rec.time) == len(runs[0].positions[::per_sample]) - 1 + 6 + (

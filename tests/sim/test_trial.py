@@ -141,12 +141,15 @@ def test_the_confident_proposals_replace_the_clicks_and_an_invalid_set_is_clicke
     exact, clicked = demo.landmarks_exact, demo.landmarks
     used, proposed = combine_landmarks(_fake_proposal({"next": 0.3}, exact), clicked)
     assert proposed == ["start", "left", "right", "grasp"]
-    assert np.allclose(used[3], clicked[3]) and np.allclose(used[[0, 1, 2, 4]], exact[[0, 1, 2, 4]])
+    # Rows copied from the one or the other: exactly.
+    np.testing.assert_array_equal(used[3], clicked[3])
+    np.testing.assert_array_equal(used[[0, 1, 2, 4]], exact[[0, 1, 2, 4]])
     # Both ends of the line proposed on one point: the GUI would refuse it; the surgeon clicks.
     bad = exact.copy()
     bad[2] = bad[1]
     used, proposed = combine_landmarks(_fake_proposal({}, bad), clicked)
-    assert proposed == [] and np.allclose(used, clicked)
+    assert proposed == []
+    np.testing.assert_array_equal(used, clicked)
 
 
 def test_short_surgery_with_proposed_landmarks_counts_the_clicks(small_model, tmp_path):
