@@ -8,6 +8,7 @@ import math
 import threading
 from types import SimpleNamespace
 
+import float_bounds as fb
 import numpy as np
 import pytest
 
@@ -17,7 +18,7 @@ from dkmp.gui.browser import wait_for
 from dkmp.gui.log import read_log
 from dkmp.gui.picking import ViewCamera, quaternion_matrix
 from dkmp.gui.sources import RecordedSource
-from dkmp.landmarks import LANDMARK_NAMES
+from dkmp.landmarks import GRASP, LANDMARK_NAMES
 
 
 class _Camera:
@@ -96,10 +97,17 @@ def test_a_recorded_scene_is_picked_and_predicted_but_never_executed(
         _click_at(app, 7, client, demo.landmarks[k])
         assert app.landmarks.get(name) is not None, app.message
     plan = wait_for(lambda: app.phase is Phase.PLANNED and app.plan, 30, "the plan")
-    assert np.allclose(
-        app.drawer.trajectory_points(), gui_policy.predict(app.landmarks.as_array()).mean, atol=1e-7
-    )
-    assert np.allclose(app.drawer.drawn["demonstrated"], demo.positions)
+    # The mean as the browser gets it: float32 (within u₃₂ of each coordinate) of the app's
+    # prediction of these landmarks, the same call as here (two float32 evaluations of the
+    # network are at most their bounds apart, tests/float_bounds.py).
+    points = app.landmarks.as_array()
+    pred = gui_policy.predict(points)
+    _, end_error = fb.endpoint_bound(gui_policy, points[None])
+    u = np.r_[pred.endpoint - pred.origin, points[GRASP], 1.0][None]
+    tol = fb.affine_mean_error(gui_policy, 2 * end_error, u).reshape(-1, 3)
+    tol += fb.U32 * np.abs(pred.mean) * (1 + fb.U32)
+    fb.assert_within(app.drawer.trajectory_points(), pred.mean, tol, "the drawn mean")
+    np.testing.assert_array_equal(app.drawer.drawn["demonstrated"], demo.positions)  # a copy
     assert plan.robot_path is None and app.trigger is None and app.h_confirm.disabled
     assert "no robot" in app.h_robot.content
     # Clicking on the recorded landmarks' pixels (cloud points) lands on them, or on the
@@ -453,7 +461,9 @@ def test_a_failing_live_view_is_reported_once_and_the_robot_goes_on(
         raise RuntimeError("the view went away")
 
     monkeypatch.setattr(app.source, "robot_time", gone, raising=False)  # a live source's
-    watch = app._make_watch()
+    from dkmp.gui.trigger import GuiTrigger
+
+    watch = app._make_watch(GuiTrigger(0))
     for _ in range(3):
         with pytest.raises(RuntimeError, match="went away"):
             watch()

@@ -39,6 +39,15 @@ def test_one_retraction_end_to_end_in_the_browser(make_app, browser, gui_policy,
     ood = report["ood"]
     assert not ood["in_distribution"] and "left_right_swapped" in ood["failed_checks"]
     assert ood["warning_shown"] and not ood["confirm_enabled"] and not ood["armed"]
+    # The override needs its dialog, which says why in words; then it arms this plan.
+    override = report["override"]
+    assert not override["armed_after_tick"]
+    assert "the ends of the dissection line look swapped" in override["dialog"]
+    assert override["armed_after_confirm"] and override["confirm_enabled"]
+    # Pick again disarms before the new click, and takes the override with the plan.
+    repick = report["repick"]
+    assert not repick["armed"] and repick["trigger_cause"] == "withdrawn"
+    assert not repick["override_ticked"] and not repick["plan"] and repick["clicks"] == 0
     assert "'left' and 'right'" in report["validation"]
     # Each click landed within a few mm of the cloud point it aimed at.
     assert max(report["pick_error_mm"].values()) < 4.0, report["pick_error_mm"]
@@ -64,6 +73,10 @@ def test_one_retraction_end_to_end_in_the_browser(make_app, browser, gui_policy,
     assert not app._errors, app._errors
     picks = report["pick_error_mm"]
     print(f"\nend-to-end: {seconds:.1f} s; stages {report['seconds']}; picks (mm) {picks}")
+    print(
+        f"last click to the drawn prediction: {report['click_to_drawn_s']:.2f} s "
+        f"(server's part {report['plan_shown_s']:.2f} s)"
+    )
 
 
 def test_one_retraction_with_prefilled_landmarks_in_the_browser(
@@ -83,6 +96,9 @@ def test_one_retraction_with_prefilled_landmarks_in_the_browser(
 
     assert report["prefilled"] == list(LANDMARK_NAMES) and report["left_open"] == []
     assert report["marked_on_page"] and report["clicks_before_plan"] == 0
+    # Nothing looked at yet: the plan is shown, the robot not armed until Accept.
+    assert not report["armed_before_accept"] and not report["confirm_enabled_before_accept"]
+    assert report["accept_shown"]
     assert max(report["proposal_error_mm"].values()) < 3.0, report["proposal_error_mm"]
     assert report["in_distribution"] and report["confirm_enabled"]
     assert report["trajectory_error_m"] < 1e-6 and report["robot_path_error_m"] < 1e-6
@@ -123,7 +139,11 @@ def test_two_tabs_one_controls_and_closing_it_mid_retraction_holds_the_robot(
     second.camera()
     second.dismiss_notices(wait=3.0)
     second.click_point(aim["start"])
-    time.sleep(1.0)
+    wait_for(
+        lambda: any(e["kind"] == "watching" for e in app.log.data["events"]),
+        60,
+        "the watching tab's click to be ignored",
+    )
     assert app.landmarks.clicks == 0
     first.camera()
     first.dismiss_notices(wait=3.0)
@@ -139,3 +159,106 @@ def test_two_tabs_one_controls_and_closing_it_mid_retraction_holds_the_robot(
     events = [e["message"] for e in app.log.data["events"]]
     assert any("disconnected: trigger stopped" in m for m in events), events
     wait_for(lambda: "This tab controls" in second.text(), 30, "the second tab to take over")
+
+
+def test_a_stop_key_stops_at_once_and_a_reloaded_tab_keeps_control(make_app, browser, gui_policy):
+    """Space during a retraction stops it (the key's own line to the server, timed: press to
+    server, server to hold); Retry plans again from where the tissue is; a reload of the
+    controlling tab mid-retraction stops it as a reload, and the tab keeps control."""
+    app = make_app(LiveSource("phantom", seed=0, steps=3), lambda: gui_policy, realtime=True)
+    assert app.wait_ready(120), app.message
+    page = browser.open(app)
+    page.camera()
+    page.dismiss_notices(wait=3.0)
+    aim = _intended(app)
+    for name in LANDMARK_NAMES:
+        _click(page, name, aim[name])
+    wait_for(lambda: app.armed, 60, "the robot to be armed")
+    page.press("Confirm")
+    wait_for(lambda: app.phase is Phase.MOVING and app._motion, 60, "the robot to move")
+    page.page.keyboard.press("Space")
+    wait_for(lambda: app.phase is Phase.EXECUTED, 60, "the retraction to stop")
+    outcome = app.outcome
+    assert outcome.stop_reason == "operator_stop" and outcome.stop_cause == "stop_key"
+    assert outcome.moved and not outcome.reached_end
+    stops = [e["message"] for e in app.log.data["events"] if e["kind"] == "stop"]
+    pressed = [m for m in stops if "after the press" in m]
+    assert pressed, stops
+    held = app.stop_latencies[-1]["server_to_hold_ms"]
+    assert held < 1000, held  # a control period or a few in practice (see the printout)
+    print(f"\nstop key: {pressed[-1]}; held {held:.0f} ms after it reached the server")
+    # Retry from here: the liver's landmarks carried over, the grasp picked again, accepted.
+    page.press("Retry from here")
+    wait_for(lambda: app.phase is Phase.PICKING and app.landmarks.active == "grasp", 60, "retry")
+    page.camera()
+    _click(page, "grasp", _intended(app)["grasp"])
+    wait_for(lambda: app.plan_settled and app.plan, 60, "the retry's plan")
+    assert not app.armed
+    page.press("Accept the landmarks")
+    wait_for(lambda: app.armed, 60, "the robot armed for the retry")
+    page.press("Confirm")
+    wait_for(lambda: app.phase is Phase.MOVING and app._motion, 60, "the robot to move again")
+    page.page.reload()
+    wait_for(lambda: app.phase is Phase.EXECUTED, 60, "the retraction to stop")
+    wait_for(lambda: app.outcome.stop_cause == "tab_reloaded", 30, "the reload to be recorded")
+    assert app.controller is not None and app.controller != page.client_id
+    wait_for(lambda: "This tab controls" in page.text(), 30, "the reloaded tab to control")
+    assert app.log.retractions[-1]["outcome"]["stop_cause"] == "tab_reloaded"
+    assert not app._errors, app._errors
+
+
+def test_ctrl_c_of_the_server_mid_retraction_holds_the_arm_and_exits_130(
+    browser, gui_policy, tmp_path
+):
+    """``dkmp gui`` as a process: the pre-filled landmarks accepted, Confirm, and Ctrl-C while
+    the robot moves: the arm holds (the outcome says ``interrupted``), the log has the
+    interruption, the process ends with one line and 130."""
+    import json
+    import re
+    import signal
+    import subprocess
+    import sys
+
+    model, log = tmp_path / "model", tmp_path / "surgery.json"
+    gui_policy.save(model)
+    src = str(Path(__file__).resolve().parents[2] / "src")
+    env = {**os.environ, "PYTHONPATH": src, "OMP_NUM_THREADS": "1"}
+    script = "import sys; from dkmp_entry import main; sys.exit(main())"
+    argv = ["gui", "--model", str(model), "--seed", "0", "--steps", "3", "--port", "0"]
+    argv += ["--propose", "--log", str(log)]
+    proc = subprocess.Popen(
+        [sys.executable, "-c", script, *argv],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        for line in proc.stdout:  # viser's banner first, then dkmp's line with the address
+            url = re.search(r"the surgeon's screen: (http://\S+) ", line)
+            if url:
+                break
+        assert url, proc.poll()
+        page = browser.context.new_page()
+        page.goto(url[1])
+        from playwright.sync_api import expect
+
+        accept = page.get_by_role("button", name="Accept the landmarks", exact=True).first
+        expect(accept).to_be_visible(timeout=120_000)
+        accept.click(force=True)
+        confirm = page.get_by_role("button", name="Confirm", exact=True).first
+        expect(confirm).to_be_enabled(timeout=60_000)
+        confirm.click(force=True)
+        expect(page.get_by_text("The robot is retracting").first).to_be_visible(timeout=60_000)
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=90)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, err
+    assert err.strip().splitlines()[-1] == "dkmp gui: interrupted", err
+    record = json.loads(log.read_text())
+    assert [e for e in record["events"] if e["kind"] == "interrupted"]
+    outcome = record["retractions"][-1]["outcome"]
+    assert outcome["stop_reason"] == "operator_stop" and outcome["stop_cause"] == "interrupted"
+    assert outcome["moved"]

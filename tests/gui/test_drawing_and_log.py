@@ -11,8 +11,10 @@ from dkmp.errors import InputError
 from dkmp.gui.drawing import (
     band_mesh,
     feature_arrows,
+    place_labels,
     polyline_segments,
     segments_polyline,
+    sphere_mesh,
 )
 from dkmp.gui.log import SurgeryLog, jsonable, outcome_from_dict, read_log
 from dkmp.gui.text import (
@@ -38,11 +40,14 @@ def test_the_band_is_the_two_sigma_tube_across_the_path():
     assert faces.min() == 0 and faces.max() == len(vertices) - 1
     rings = vertices.reshape(len(mean), 12, 3)
     radius = np.linalg.norm(rings - mean[:, None, :], axis=2)
-    assert np.allclose(radius, 2.0 * sigma[:, None])  # isotropic: a circle of 2 sigma
+    # Isotropic: a circle of 2 sigma, to roundings of the centre (|mean| ≤ 0.06 m: ~1e-17 m),
+    # far inside np.allclose's 1e-8 m + 1e-5 of the radius.
+    assert np.allclose(radius, 2.0 * sigma[:, None])
     # Each ring lies across the path (perpendicular to the tangent).
     tangent = np.gradient(mean, axis=0)
     tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
     across = np.einsum("tsk,tk->ts", rings - mean[:, None, :], tangent)
+    # Radii ≤ 8 mm along normals orthogonal to the same tangent to a few roundings: ~1e-17 m.
     assert np.abs(across).max() < 1e-9
 
 
@@ -52,6 +57,7 @@ def test_an_anisotropic_band_follows_the_covariance_and_never_vanishes():
     cov[0] = 0.0  # a conditioned start: no spread
     vertices, _ = band_mesh(mean, cov, sigmas=1.0, segments=16, min_radius=0.0005)
     rings = vertices.reshape(20, 16, 3) - mean[:, None, :]
+    # Millimetres from a few float64 operations (~1e-18 m); rel=1e-6 leaves room.
     assert np.abs(rings[5, :, 0]).max() == pytest.approx(0.0035, rel=1e-6)  # 1 sigma + minimum
     assert np.abs(rings[5, :, 1]).max() == pytest.approx(0.0015, rel=1e-6)
     assert np.linalg.norm(rings[0], axis=1).min() == pytest.approx(0.0005)
@@ -75,24 +81,56 @@ def test_the_arrows_are_the_feature_vectors_between_their_landmarks(landmarks):
     features = compute_features(landmarks)
     assert [a.name for a in arrows] == list(FEATURE_NAMES)
     for k, arrow in enumerate(arrows):
-        assert np.allclose(arrow.end - arrow.start, features[k])
-        assert arrow.label.startswith(f"f{k + 1} ") and arrow.share is None
-    assert arrows[0].label == "f1 left from start" and arrows[6].label == "f7 grasp from next"
+        # The arrow joins the two landmarks the feature is the difference of: exactly it.
+        np.testing.assert_array_equal(arrow.end - arrow.start, features[k])
+        assert arrow.label == f"f{k + 1}" and arrow.share is None and arrow.contribution is None
 
 
 def test_the_arrows_are_weighted_by_the_attribution(trained_policy, landmarks):
     explanation = trained_policy.explain(landmarks)
     arrows = feature_arrows(landmarks, explanation)
     shares = np.array([a.share for a in arrows])
+    # Seven quotients by their sum: within ~8 roundings of 1 (rel=1e-6 leaves room).
     assert shares.sum() == pytest.approx(1.0) and (shares >= 0).all()
     size = np.linalg.norm(explanation.per_feature, axis=1)
     assert np.argmax(shares) == np.argmax(size)
-    assert arrows[int(np.argmax(shares))].label.endswith("%")
+    # The label says what the feature moved the endpoint by, in millimetres.
+    for k, arrow in enumerate(arrows):
+        assert arrow.contribution == size[k]
+        assert arrow.label == f"f{k + 1} · {1e3 * size[k]:.0f} mm"
+
+
+def test_labels_are_spread_so_that_none_covers_another(landmarks):
+    """Five landmark labels, then seven arrow labels: in the view's plane each sits its
+    offset from what it names, and no two closer than what the greedy choice leaves."""
+    right, up = np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0])
+    taken = []
+    offset = 0.01
+    spots = place_labels(landmarks, (right, up), offset, taken)
+    np.testing.assert_allclose(np.linalg.norm(spots - landmarks, axis=1), offset)
+    np.testing.assert_array_equal(spots[:, 2], landmarks[:, 2])  # in the view's plane
+    crowded = np.repeat(landmarks[:1], 4, axis=0)  # four labels for one point
+    more = place_labels(crowded, (right, up), offset, taken)
+    plane = np.array(taken)
+    gaps = np.linalg.norm(plane[:, None] - plane[None], axis=2) + np.eye(len(plane))
+    assert gaps.min() > 0.5 * offset  # the four fan out instead of piling up
+    assert len(taken) == 9 and more.shape == (4, 3)
+
+
+def test_the_marker_outline_is_a_closed_sphere_facing_out():
+    vertices, faces = sphere_mesh(0.002)
+    np.testing.assert_allclose(np.linalg.norm(vertices, axis=1), 0.002)
+    edges = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), 1)
+    _, counts = np.unique(edges, axis=0, return_counts=True)
+    assert (counts == 2).all()  # closed: every edge shared by two triangles
+    a, b, c = (vertices[faces[:, i]] for i in range(3))
+    normals = np.cross(b - a, c - a)
+    assert (np.einsum("ij,ij->i", normals, a + b + c) > 0).all()  # counter-clockwise outside
 
 
 def test_segments_and_polylines_round_trip():
     mean = _helix(7)
-    assert np.allclose(segments_polyline(polyline_segments(mean)), mean)
+    np.testing.assert_array_equal(segments_polyline(polyline_segments(mean)), mean)  # copies
 
 
 def test_the_direction_in_words(landmarks):
@@ -176,6 +214,8 @@ def test_a_logged_outcome_becomes_an_outcome_again():
     record = json.loads(json.dumps(jsonable(out.to_dict())))
     back = outcome_from_dict(record)
     assert back.stop_reason == out.stop_reason and back.summary() == out.summary()
-    assert np.allclose(back.forces, out.forces) and np.allclose(back.times, out.times)
+    # JSON writes every finite float exactly (the shortest repr that reads back the same).
+    np.testing.assert_array_equal(back.forces, out.forces)
+    np.testing.assert_array_equal(back.times, out.times)
     with pytest.raises(InputError, match="stop_reason"):
         outcome_from_dict({k: v for k, v in record.items() if k != "stop_reason"})

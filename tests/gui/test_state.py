@@ -10,7 +10,7 @@ from execution.fake_robot import FakeTissueRobot, straight_trajectory
 
 from dkmp.errors import InputError
 from dkmp.execution.executor import Executor
-from dkmp.execution.trigger import TriggerState
+from dkmp.execution.trigger import STOP_CAUSES, TriggerState
 from dkmp.gui.state import LANDMARK_HINTS, LANDMARK_TITLES, LandmarkSet
 from dkmp.gui.trigger import GuiTrigger
 from dkmp.landmarks import LANDMARK_DESCRIPTIONS, LANDMARK_NAMES
@@ -112,6 +112,35 @@ def test_every_landmark_has_a_plain_title_and_a_hint():
         assert LANDMARK_TITLES[name] and LANDMARK_HINTS[name]
         assert LANDMARK_TITLES[name].lower() == LANDMARK_TITLES[name].lower().strip()
     assert "liver bed" in LANDMARK_DESCRIPTIONS["start"] and "liver bed" in LANDMARK_HINTS["start"]
+    # The paper's terms (Sec. II.A): the lowest point of the liver bed, where separation began.
+    assert "lowest point of the liver bed" in LANDMARK_HINTS["start"]
+    assert "separation" in LANDMARK_HINTS["start"] and "neck" not in LANDMARK_HINTS["start"]
+
+
+def test_the_selection_time_runs_from_the_ready_scene_and_per_landmark():
+    clock = Clock()  # every reading 1.5 s after the one before
+    marks = LandmarkSet(clock=clock)
+    marks.start_timer()  # the scene is ready at 101.5
+    marks.start_timer()  # a second call keeps the first moment (and reads no clock)
+    for k in range(5):
+        marks.place(_points(k))
+    # ready at 101.5, clicks at 103.0, 104.5, ..., 109.0: the time from the ready scene.
+    assert marks.picking_seconds == 109.0 - 101.5
+    assert marks.times == dict.fromkeys(LANDMARK_NAMES, 1.5)
+    marks.accept()  # accepting is the last action
+    assert marks.picking_seconds == 110.5 - 101.5
+
+
+def test_carried_over_landmarks_are_kept_until_touched_and_need_accepting():
+    marks = LandmarkSet(clock=Clock())
+    marks.carry_over({n: _points(k) for k, n in enumerate(LANDMARK_NAMES[:4])})
+    assert marks.carried == list(LANDMARK_NAMES[:4]) and marks.active == "grasp"
+    assert marks.needs_acceptance and marks.clicks == 0
+    marks.place(_points(9))
+    assert marks.complete and marks.needs_acceptance  # four still as carried over
+    for name in LANDMARK_NAMES[:4]:
+        marks.move(name, _points(1))
+    assert marks.carried == [] and not marks.needs_acceptance
 
 
 # -- the trigger ------------------------------------------------------------------------------
@@ -135,7 +164,12 @@ def test_the_owner_going_away_stops_and_a_stopped_trigger_stays_stopped():
     trigger = GuiTrigger(owner=1)
     assert not trigger.client_gone(2)  # a watcher leaving changes nothing
     assert trigger.client_gone(1) and trigger.state() is TriggerState.STOPPED
-    assert "disconnected" in trigger.stop_cause
+    assert trigger.stop_cause == "tab_closed"
+    assert trigger.stop_detail == "the controlling tab was closed"
+    trigger.stop("stop_button")  # a later stop does not rewrite the first cause
+    assert trigger.stop_cause == "tab_closed"
+    assert trigger.reloaded() and trigger.stop_cause == "tab_reloaded"  # the tab came back
+    assert not trigger.reloaded()
     trigger.arm()  # a plan withdrawn before the executor got to it never waits for a confirm
     assert trigger.state() is TriggerState.STOPPED and not trigger.armed
     assert trigger.wait(0.01) is False
@@ -159,7 +193,48 @@ def test_closing_the_controlling_tab_mid_retraction_stops_the_executor_safely():
     outcome = executor.execute(straight_trajectory(robot.start))
     confirmer.join()
     assert outcome.stop_reason == "operator_stop" and outcome.moved
+    assert outcome.stop_cause == "tab_closed" and "controlling tab was closed" in outcome.message
+    assert outcome.to_dict()["stop_cause"] == "tab_closed"
     assert robot.holds == 1 and len(steps) == 40
+
+
+@pytest.mark.parametrize(
+    "cause",
+    ["stop_button", "stop_key", "tab_closed", "tab_reloaded", "control_passed", "interrupted"],
+)
+def test_each_stop_of_a_moving_robot_is_recorded_with_its_own_cause(cause):
+    robot = FakeTissueRobot(a=300.0, b=5.0)
+    trigger = GuiTrigger(owner=0)
+    steps = []
+
+    def watch() -> None:
+        steps.append(robot.t)
+        if len(steps) == 30:
+            if cause == "tab_reloaded":
+                trigger.client_gone(0)
+                trigger.reloaded()
+            else:
+                trigger.stop(cause)
+
+    executor = Executor(WatchedRobot(robot, watch), safety_config("ex-vivo"), trigger, 5.0)
+    confirmer = threading.Thread(target=lambda: (_wait_armed(trigger), trigger.confirm(0)))
+    confirmer.start()
+    outcome = executor.execute(straight_trajectory(robot.start))
+    confirmer.join()
+    assert outcome.stop_reason == "operator_stop" and outcome.stop_cause == cause
+    assert STOP_CAUSES[cause] in outcome.message and robot.holds == 1
+    assert not outcome.reached_end  # stopped 30 periods in, far before the endpoint
+
+
+def test_a_withdrawn_plan_is_not_confirmed_and_says_why():
+    robot = FakeTissueRobot(a=300.0, b=5.0)
+    trigger = GuiTrigger(owner=0)
+    trigger.stop("withdrawn", "pick again: left")
+    outcome = Executor(robot, safety_config("ex-vivo"), trigger, 5.0).execute(
+        straight_trajectory(robot.start)
+    )
+    assert outcome.stop_reason == "not_confirmed" and not outcome.moved
+    assert outcome.stop_cause == "withdrawn" and "pick again: left" in outcome.message
 
 
 def _wait_armed(trigger: GuiTrigger) -> None:

@@ -399,6 +399,14 @@ class AssistedSurgery:
         self._retraction_start = self.scene.grasper_position()
         return Executor(robot, self.safety, trigger).run(guide)
 
+    def settle(self, seconds: float) -> None:
+        """Let ``seconds`` of simulated time pass with the arm holding (the pause before a
+        retry: the held tissue and the arm's controller come to rest as they would while the
+        surgeon decides)."""
+        from dkmp._validate import check_real
+
+        self.scene.settle(check_real("seconds", seconds, 0.0, 60.0))
+
     def to_scene(self, points: np.ndarray) -> np.ndarray:
         """Base-frame points (..., 3) in the scene frame."""
         return self.base_from_scene.inverse().apply(points, frame="base")

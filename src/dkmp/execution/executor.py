@@ -243,12 +243,10 @@ class Executor:
         self.trigger.arm()
         if not self.trigger.wait(self.confirm_timeout):
             state = self.trigger.state()
-            why = (
-                "the surgeon stopped before confirming"
-                if state is TriggerState.STOPPED
-                else (f"no confirm within {self.confirm_timeout} s")
-            )
-            return record.finish("not_confirmed", why)
+            if state is TriggerState.STOPPED:
+                why = f"stopped before the confirm: {self.trigger.stop_detail or 'no cause given'}"
+                return record.finish("not_confirmed", why, cause=self.trigger.stop_cause)
+            return record.finish("not_confirmed", f"no confirm within {self.confirm_timeout} s")
 
         dt = robot.control_period
         # A target may move the tool by at most this per control period (rounding allowed).
@@ -301,7 +299,10 @@ class Executor:
                         "force_limit", f"the force reached {force:.2f} N (limit {s.force_limit} N)"
                     )
                 if self.trigger.state() is TriggerState.STOPPED:
-                    return record.finish("operator_stop", "the surgeon took the confirm back")
+                    detail = self.trigger.stop_detail or "the confirm was taken back"
+                    return record.finish(
+                        "operator_stop", f"stopped: {detail}", cause=self.trigger.stop_cause
+                    )
                 try:
                     target = guide.next_target(position, reading.force)
                 except Exception as exc:  # noqa: BLE001 (a failing input ends in a safe hold)
@@ -456,7 +457,9 @@ class _Recorder:
         self.forces.append(np.array(force, float))
         self.progress.append(float(progress))
 
-    def finish(self, reason: str, message: str, fault: str | None = None) -> Outcome:
+    def finish(
+        self, reason: str, message: str, fault: str | None = None, cause: str | None = None
+    ) -> Outcome:
         if fault is not None and fault not in FAULT_KINDS:
             raise AssertionError(f"unknown fault kind {fault!r}")  # a bug in this module
         if self.moved:
@@ -486,4 +489,5 @@ class _Recorder:
             commanded=commanded,
             forces=forces,
             progress=np.array(self.progress),
+            stop_cause=cause,
         )

@@ -22,7 +22,7 @@ STOP_REASONS: dict[str, str] = {
     "force_limit": "the measured force reached the safety limit",
     "extension_end": "the trajectory and the continuation beyond it ended below the limit",
     "goal_reached": "a guided run (a demonstrator's plan) reached its goal below the limit",
-    "operator_stop": "the surgeon took the confirm back (pedal released or second press)",
+    "operator_stop": "the confirm was taken back or a stop was given (see 'stop_cause')",
     "not_confirmed": "the surgeon did not confirm; nothing moved",
     "refused": "the trajectory or the robot failed a check before any motion; nothing moved",
     "fault": "a fault stopped the motion (see 'fault')",
@@ -74,6 +74,11 @@ class Outcome:
         Measured tool positions, commanded targets (m) and measured forces (N) per control step.
     progress : ndarray, shape (K,)
         Commanded arc length along the (extended) path (m).
+    frame : str
+        The frame of the positions.
+    stop_cause : str or None
+        For ``operator_stop`` and ``not_confirmed``: why the confirm was taken back, one of
+        :data:`dkmp.execution.trigger.STOP_CAUSES` (None otherwise, or not known).
     """
 
     stop_reason: str
@@ -93,6 +98,7 @@ class Outcome:
     forces: np.ndarray
     progress: np.ndarray
     frame: str = BASE_FRAME
+    stop_cause: str | None = None
 
     @property
     def ok(self) -> bool:
@@ -114,7 +120,9 @@ class Outcome:
 
     def summary(self) -> str:
         """One line: the reason, force, distance and time."""
-        what = self.stop_reason + (f" ({self.fault})" if self.fault else "")
+        what = self.stop_reason + (
+            f" ({self.fault})" if self.fault else f" ({self.stop_cause})" if self.stop_cause else ""
+        )
         return (
             f"{what}: {self.message}; final force {self.final_force_N:.2f} N of "
             f"{self.force_limit_N} N, {self.distance_m * 1e3:.1f} mm in {self.duration_s:.2f} s"
@@ -127,6 +135,7 @@ class Outcome:
             "format_version": 1,
             "stop_reason": self.stop_reason,
             "fault": self.fault,
+            "stop_cause": self.stop_cause,
             "message": self.message,
             "ok": self.ok,
             "force_limit_N": self.force_limit_N,

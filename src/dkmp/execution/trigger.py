@@ -42,6 +42,24 @@ class TriggerState(enum.Enum):
     STOPPED = "stopped"
 
 
+#: Why a confirm was taken back (:attr:`Trigger.stop_cause`): each stop says which of these
+#: it was, in the outcome record and the log.
+STOP_CAUSES: dict[str, str] = {
+    "second_press": "the confirm was pressed a second time",
+    "pedal_released": "the foot pedal was released",
+    "device_lost": "the confirm device stopped answering (unplugged, end of input, lost events)",
+    "stop_request": "a stop was requested (POST /stop)",
+    "stop_button": "the Stop button was pressed",
+    "stop_key": "a stop key (Space or Esc) was pressed on the surgeon's screen",
+    "tab_closed": "the controlling tab was closed",
+    "tab_reloaded": "the controlling tab was reloaded",
+    "control_passed": "control passed to another tab",
+    "withdrawn": "the plan was withdrawn before it was confirmed (something it depends on changed)",
+    "interrupted": "the program was interrupted (Ctrl-C or a stop signal)",
+    "stopped": "stopped by the program that drives the trigger",
+}
+
+
 class Trigger:
     """A confirm device (see the module docstring).  Thread-safe: devices are read in a thread
     of their own, the executor polls :meth:`state` every control step."""
@@ -54,16 +72,43 @@ class Trigger:
     def __init__(self) -> None:
         self._state = TriggerState.WAITING
         self._changed = threading.Condition()
+        self._cause: str | None = None
+        self._detail = ""
 
     def arm(self) -> None:
         """Reset to ``WAITING`` for the next retraction (a confirm given before does not count)."""
         with self._changed:
             self._state = TriggerState.WAITING
+            self._cause, self._detail = None, ""
             self._changed.notify_all()
 
     def state(self) -> TriggerState:
         with self._changed:
             return self._state
+
+    @property
+    def stop_cause(self) -> str | None:
+        """Why it stopped (a key of :data:`STOP_CAUSES`), None while not stopped."""
+        with self._changed:
+            return self._cause
+
+    @property
+    def stop_detail(self) -> str:
+        """The stop in words: the cause's text, and what the device added (which tab...)."""
+        with self._changed:
+            if self._cause is None:
+                return ""
+            text = STOP_CAUSES[self._cause]
+            return f"{text} ({self._detail})" if self._detail else text
+
+    def _stop(self, cause: str, detail: str = "") -> None:
+        """Stop for ``cause`` (:data:`STOP_CAUSES`); the first cause of a stop is kept."""
+        if cause not in STOP_CAUSES:
+            raise InputError(f"stop cause: expected one of {', '.join(STOP_CAUSES)}, got {cause!r}")
+        with self._changed:
+            if self._state is not TriggerState.STOPPED and self._cause is None:
+                self._cause, self._detail = cause, str(detail)
+        self._set(TriggerState.STOPPED)
 
     def wait(self, timeout: float | None = None) -> bool:
         """Block until confirmed or stopped (or ``timeout`` seconds); True when confirmed."""
@@ -83,9 +128,10 @@ class Trigger:
         """A toggle press: confirm when waiting, stop when confirmed."""
         with self._changed:
             current = self._state
-        self._set(
-            TriggerState.CONFIRMED if current is TriggerState.WAITING else TriggerState.STOPPED
-        )
+        if current is TriggerState.WAITING:
+            self._set(TriggerState.CONFIRMED)
+        else:
+            self._stop("second_press")
 
     def close(self) -> None:
         """Release the device (idempotent)."""
@@ -105,8 +151,9 @@ class ManualTrigger(Trigger):
     def confirm(self) -> None:
         self._set(TriggerState.CONFIRMED)
 
-    def stop(self) -> None:
-        self._set(TriggerState.STOPPED)
+    def stop(self, cause: str = "stopped", detail: str = "") -> None:
+        """Stop, for ``cause`` (:data:`STOP_CAUSES`)."""
+        self._stop(cause, detail)
 
     def press(self) -> None:
         """A toggle press (confirm, then stop)."""
@@ -149,7 +196,7 @@ class HttpTrigger(Trigger):
                 if self.path == "/confirm":
                     trigger._press()
                 elif self.path == "/stop":
-                    trigger._set(TriggerState.STOPPED)
+                    trigger._stop("stop_request")
                 else:
                     self._reply(404, {"error": f"unknown endpoint {self.path}"})
                     return
@@ -227,7 +274,7 @@ class KeyTrigger(Trigger):
                 continue
             data = os.read(fd, 64)
             if not data:  # end of input: nobody can confirm or stop any more
-                self._set(TriggerState.STOPPED)
+                self._stop("device_lost", "end of input")
                 return
             # On a terminal every key is a press; from a pipe, every line.
             presses = len(data) if self._restore is not None else data.count(b"\n")
@@ -289,21 +336,21 @@ class PedalTrigger(Trigger):
                     if kind == EV_SYN and code == SYN_DROPPED:
                         # The kernel's buffer overflowed: the release may be among the lost
                         # events, so the pedal no longer counts as held.
-                        self._set(TriggerState.STOPPED)
+                        self._stop("device_lost", "input events were lost")
                         continue
                     if kind != EV_KEY or (self._key is not None and code != self._key):
                         continue
                     if value == 1:  # key down
                         self._set(TriggerState.CONFIRMED)
                     elif value == 0:  # key up
-                        self._set(TriggerState.STOPPED)
+                        self._stop("pedal_released")
                     # value 2 is auto-repeat while held: nothing changes
         except Exception as exc:  # noqa: BLE001 (kept for the record; the pedal stops below)
             self.read_error = repr(exc)
         finally:
             # However the reading ends (unplugged, an error, closed), a pedal nobody reads
             # cannot be held.
-            self._set(TriggerState.STOPPED)
+            self._stop("device_lost", self.read_error or "the pedal is no longer read")
 
     def close(self) -> None:
         self._closing.set()

@@ -47,6 +47,7 @@ guarded by one lock.
 from __future__ import annotations
 
 import concurrent.futures
+import dataclasses
 import enum
 import functools
 import math
@@ -61,16 +62,20 @@ from typing import Any
 import numpy as np
 
 from dkmp.errors import DkmpError, InputError
+from dkmp.execution.trigger import STOP_CAUSES, TriggerState
 from dkmp.gui.drawing import SceneDrawer
 from dkmp.gui.log import SurgeryLog
 from dkmp.gui.picking import PICK_RADIUS_PX, ViewCamera, nearest_point, pick
 from dkmp.gui.state import LANDMARK_HINTS, LANDMARK_TITLES, LandmarkSet, Proposed
+from dkmp.gui.stopline import PageMessage, StopLine
 from dkmp.gui.text import (
     direction_text,
     markdown_table,
     outcome_rows,
     picking_time_text,
     prediction_time_text,
+    validation_words,
+    verdict_reasons,
     verdict_text,
 )
 from dkmp.gui.trigger import GuiTrigger
@@ -83,6 +88,13 @@ MOTION_RATE_HZ = 10.0
 LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "::1")
 #: The cloud's radius fills this fraction of half the view's height at the start.
 VIEW_FILL = 0.7
+#: The view may zoom in to this fraction of its starting distance, and out to this multiple.
+ZOOM_LIMITS = (0.25, 4.0)
+#: Simulated time the held arm and tissue settle before a retry is observed (s).
+RETRY_SETTLE_S = 0.5
+#: A tab that comes back within this long after the controlling one went (s), naming it as
+#: the page it replaced, is that tab reloaded: it keeps control.
+RELOAD_WINDOW_S = 60.0
 #: ... seen through a canvas of about this aspect, shifted left by this fraction of its width.
 VIEW_ASPECT = 1.6
 VIEW_SHIFT = 0.3
@@ -195,7 +207,28 @@ class SurgeonApp:
         self.controller: int | None = None
         self.message = "Loading the scene..."
         self._generation = 0  # bumps on every landmark change: stale plans are dropped
+        #: The generation whose plan job has run to its end (shown, armed or refused): what a
+        #: test waits for instead of a fixed time (:attr:`plan_settled`).
+        self._settled_generation = -1
         self._entry: int | None = None  # log index of the current retraction
+        #: The generation whose override was confirmed (twice: the box and the dialog), and
+        #: whose pre-filled landmarks were accepted: each belongs to one plan.
+        self._override_generation = -1
+        self._accepted_generation = -1
+        #: When the landmarks last changed, and how long the plan took to be on the page.
+        self._changed_at: float | None = None
+        self.plan_shown_seconds: float | None = None
+        #: The tab that controlled and went away (its client id, when), for a reload.
+        self._gone_controller: tuple[int, float] | None = None
+        self._stop_received: float | None = None
+        #: The trigger a closing controlling tab stopped, then its outcome and log entry:
+        #: a reload of that tab corrects the cause to ``tab_reloaded``.
+        self._stopped_by_tab: tuple[Any, Any, int | None] = (None, None, None)
+        self.stop_latencies: list[dict[str, Any]] = []
+        self._cut_asked = False
+        self._in_view: set[int] = set()  # tabs that have taken the scene's view (zoom limits)
+        self._attempt = 1  # retraction attempts at this step (Retry adds one)
+        self.model_progress = ""
         self._motion: dict[str, Any] = {}
         self._errors: list[str] = []
         self.propose = bool(propose) or proposer is not None
@@ -223,10 +256,16 @@ class SurgeonApp:
 
         self.server = viser.ViserServer(host=host, port=port, verbose=verbose)
         self.server.scene.set_up_direction("+z")
+        # No shadows: nothing drawn needs them, and each shadow-casting kind of object costs a
+        # depth shader that takes seconds to compile under software WebGL.
+        self.server.scene.configure_default_lights(cast_shadow=False)
+        self.server.scene.configure_environment_map(None)
         self.server.gui.configure_theme(
             control_width="large", show_share_button=False, show_logo=False
         )
         self.drawer = SceneDrawer(self.server.scene)
+        self.stopline = StopLine(self._on_page_message, host=self._page_host())
+        self.stopline.page_origins = self._page_origins()
         self._build_panel()
         self._role_handles: dict[int, Any] = {}
         self.server.on_client_connect(self._on_connect)
@@ -246,23 +285,43 @@ class SurgeonApp:
 
     @property
     def url(self) -> str:
-        host = self.server.get_host()
-        shown = "127.0.0.1" if host in ("0.0.0.0", "") else host
+        shown = self._page_host()
         shown = f"[{shown}]" if ":" in shown else shown
         return f"http://{shown}:{self.port}"
+
+    def _page_host(self) -> str:
+        host = self.server.get_host()
+        return "127.0.0.1" if host in ("0.0.0.0", "", "::") else host
+
+    def _page_origins(self) -> set[str]:
+        """The origins a browser names when it loaded this page (loopback's two names, or
+        the host it was served on)."""
+        host = self._page_host()
+        names = {host} | ({"127.0.0.1", "localhost"} if is_loopback(host) else set())
+        return {f"http://{f'[{n}]' if ':' in n else n}:{self.port}" for n in names}
 
     # -- the panel -----------------------------------------------------------------------------
 
     def _build_panel(self) -> None:
         gui = self.server.gui
         self.h_title = gui.add_markdown(self._title_text(), order=1)
+        self.h_view = gui.add_button("View from the camera", color="gray", order=4)
         with gui.add_folder("Landmarks", order=10):
             self.h_steps = gui.add_markdown("", order=11)
             self.h_repick = gui.add_button_group(
                 "Pick again", [LANDMARK_TITLES[n].split(" ")[0] for n in LANDMARK_NAMES], order=12
             )
+            # Dragging is its own action: a handle shown by Pick again would sit where the
+            # surgeon clicks next (a correction is usually near the old place) and swallow the
+            # click as a drag that moves nothing.
+            self.h_drag = gui.add_button_group(
+                "Drag", [LANDMARK_TITLES[n].split(" ")[0] for n in LANDMARK_NAMES], order=12.5
+            )
             self.h_undo = gui.add_button("Undo", order=13, color="gray", disabled=True)
             self.h_reset = gui.add_button("Reset landmarks", order=14, color="gray")
+            self.h_accept = gui.add_button(
+                "Accept the landmarks", color="green", visible=False, order=14.2
+            )
             self.h_proposal = gui.add_markdown("", order=14.5, visible=self.propose)
             self.h_message = gui.add_markdown("", order=15)
             self.h_time = gui.add_markdown(picking_time_text(None, self.scenario), order=16)
@@ -271,7 +330,8 @@ class SurgeonApp:
             self.h_prediction = gui.add_markdown("Set the five landmarks first.", order=21)
             self.h_override = gui.add_checkbox(
                 "Override the warning",
-                hint="The scene is outside the training envelope: arm the robot anyway",
+                hint="The scene is outside the training envelope: a dialog names why and asks "
+                "you to confirm before the robot is armed",
                 initial_value=False,
                 visible=False,
                 order=22,
@@ -279,7 +339,10 @@ class SurgeonApp:
         with gui.add_folder("Robot", order=30):
             self.h_robot = gui.add_markdown("", order=31)
             self.h_confirm = gui.add_button("Confirm", color="green", disabled=True, order=32)
-            self.h_stop = gui.add_button("Stop", color="red", disabled=True, order=33)
+            # The keys work on the whole page, the button too: each stops at once.
+            self.h_stop = gui.add_button(
+                "Stop (Space or Esc)", color="red", disabled=True, order=33
+            )
             self.h_force = gui.add_uplot(
                 data=(np.zeros(2), np.zeros(2), np.zeros(2)),
                 series=(
@@ -290,11 +353,15 @@ class SurgeonApp:
                 title="Wrist force against the limit",
                 scales={"x": {"time": False}, "y": {"auto": True}},
                 axes=({"label": "time (s)"}, {"label": "force (N)"}),
+                legend={"show": True, "live": False},  # the series' names, not "--" values
                 aspect=2.0,
                 visible=False,
                 order=34,
             )
             self.h_outcome = gui.add_markdown("", order=35)
+            self.h_retry = gui.add_button(
+                "Retry from here", color="blue", visible=False, order=35.5
+            )
             self.h_cut = gui.add_button(
                 "Cut at the next dissection point", color="orange", disabled=True, order=36
             )
@@ -302,12 +369,16 @@ class SurgeonApp:
             self.h_surgery = gui.add_markdown("", order=41)
         with gui.add_folder("Camera image", order=50, expand_by_default=False):
             self.h_image = gui.add_image(np.zeros((36, 64, 3), np.uint8), order=51)
+        self.h_view.on_click(self._on_view)
         self.h_repick.on_click(self._on_repick)
+        self.h_drag.on_click(self._on_drag)
         self.h_undo.on_click(self._on_undo)
         self.h_reset.on_click(self._on_reset)
+        self.h_accept.on_click(self._on_accept)
         self.h_override.on_update(self._on_override)
         self.h_confirm.on_click(self._on_confirm)
         self.h_stop.on_click(self._on_stop)
+        self.h_retry.on_click(self._on_retry)
         self.h_cut.on_click(self._on_cut)
         self._refresh()
 
@@ -315,7 +386,7 @@ class SurgeonApp:
         if self.model_error:
             model = f"⚠ **The model could not be loaded:** {self.model_error}"
         elif self.policy is None:
-            model = f"Model: {self.model_label} (loading...)"
+            model = f"Model: {self.model_label} ({self.model_progress or 'loading'}...)"
         else:
             model = f"Model: {self.model_label}"
         return f"### The surgeon's screen\n{self.source.title}  \n{model}"
@@ -331,6 +402,10 @@ class SurgeonApp:
             note = _proposal_note(
                 marks.proposal.get(name), name in proposed, name in corrected, done
             )
+            if name in marks.carried:
+                note += " — *carried over from the last attempt*"
+            if name in marks.times and done:
+                note += f" ({marks.times[name]:.1f} s)"
             if name == marks.active:
                 lines.append(f"→ **{title}** — *click {LANDMARK_HINTS[name]}*{note}")
             else:
@@ -378,14 +453,24 @@ class SurgeonApp:
             shown = "" if force is None else f" — {force:.2f} N"
             return f"**The robot is retracting**{shown}. Press Stop to stop it."
         if phase is Phase.PLANNED:
-            if self.refusal:
-                return f"⚠ The robot refuses this plan: {self.refusal}"
-            if self.trigger is not None and self.trigger.armed:
-                return "The robot is armed with this plan. **Press Confirm** to retract."
-            if self.plan is not None and not self.plan.verdict.in_distribution:
-                return "Confirm is blocked: the scene is outside the training envelope."
-            return "Preparing the robot..."
+            if self.armed:
+                return (
+                    "**The robot is armed with this plan.** Press Confirm to retract; Stop, "
+                    "Space or Esc stops it."
+                )
+            block = self._arm_block()
+            if block is not None:
+                return f"**Not armed:** {block}."
+            return "Arming the robot..."
         if phase is Phase.EXECUTED:
+            out = self.outcome
+            if out is not None and not out.ok:
+                cause = f" ({out.stop_cause.replace('_', ' ')})" if out.stop_cause else ""
+                return (
+                    f"Retraction stopped: {out.stop_reason.replace('_', ' ')}{cause}; the robot "
+                    "holds the tissue. **Retry from here** plans again from where the tissue "
+                    "is; **Cut** goes on to the next step."
+                )
             return "Retraction done: the robot holds the tissue. Cut at the next dissection point."
         if phase is Phase.CUTTING:
             return "Cutting, easing off and grasping again..."
@@ -438,11 +523,20 @@ class SurgeonApp:
                 self.landmarks.picking_seconds, self.scenario, bool(self.landmarks.proposal)
             )
             self.h_undo.disabled = not self.landmarks.can_undo
-            armed = self.trigger is not None and self.trigger.armed
-            self.h_confirm.disabled = not (self.phase is Phase.PLANNED and armed)
+            armed = self.armed
+            self.h_confirm.disabled = not armed
             self.h_stop.disabled = self.phase is not Phase.MOVING and not armed
             moved = self.outcome is not None and self.outcome.moved
             self.h_cut.disabled = not (self.phase is Phase.EXECUTED and moved)
+            self.h_retry.visible = self.phase is Phase.EXECUTED and moved and not self.outcome.ok
+            self.h_accept.visible = (
+                self.phase is Phase.PLANNED
+                and self.landmarks.needs_acceptance
+                and self._accepted_generation != self._generation
+                and self.source.can_execute
+            )
+            if self.plan is not None and not self.plan.verdict.in_distribution:
+                self.h_warning.content = _warning_html(self.plan.verdict, self._override_line())
             self.h_robot.content = self._robot_text()
             self.h_surgery.content = self._surgery_text()
 
@@ -468,7 +562,9 @@ class SurgeonApp:
     def _role_text(self, client_id: int) -> str:
         if self.controller == client_id:
             return "**This tab controls the surgery.**"
-        return f"This tab is watching; tab {self.controller} controls."
+        if self.controller is None:
+            return "This tab is watching; no tab controls (press Take control)."
+        return "This tab is watching; another tab controls the surgery."
 
     @_guarded
     def _on_connect(self, client: Any) -> None:
@@ -480,7 +576,13 @@ class SurgeonApp:
             take.visible = self.controller != client.client_id
             self._role_handles[client.client_id] = (handle, take)
             self._aim_camera(client)
+            # This tab's line for the stop keys and its identity across a reload.
+            token = self.stopline.register(client.client_id)
+            client.gui.add_html(
+                self.stopline.script_html(token, self.stopline.url(self._page_host())), order=3.5
+            )
         take.on_click(lambda event: self._on_take_control(event))
+        client.camera.on_update(lambda camera: self._limit_zoom(client))
         self.log.event("tab", f"tab {client.client_id} connected")
         self._update_roles()
         self._rearm()
@@ -491,8 +593,10 @@ class SurgeonApp:
         with self._lock:
             self._role_handles.pop(cid, None)
             if self.trigger is not None and self.trigger.client_gone(cid):
+                self._stopped_by_tab = (self.trigger, None, None)
                 self.log.event("safety", f"tab {cid} (controlling) disconnected: trigger stopped")
             if self.controller == cid:
+                self._gone_controller = (cid, time.monotonic())
                 others = sorted(self._role_handles)
                 self.controller = others[0] if others else None
         self.log.event("tab", f"tab {cid} disconnected; control: {self.controller}")
@@ -511,7 +615,7 @@ class SurgeonApp:
                 self._notify(event.client, "Not now", "The robot is moving; stop it first.")
                 return
             if self.trigger is not None:
-                self.trigger.stop("control passed to another tab")
+                self.trigger.stop("control_passed", f"to tab {event.client_id}")
             self.controller = event.client_id
         self.log.event("tab", f"tab {event.client_id} took control")
         self._update_roles()
@@ -521,12 +625,83 @@ class SurgeonApp:
         """Whether the event's tab controls; tells it otherwise."""
         if event.client_id == self.controller:
             return True
+        self.log.event("watching", f"tab {event.client_id} is watching: its input is ignored")
         self._notify(
             event.client,
             "Watching",
-            f"This tab is watching; tab {self.controller} controls (or press Take control).",
+            "This tab is watching; another tab controls the surgery (or press Take control).",
         )
         return False
+
+    # -- the tabs' own line: stop keys, reloads ----------------------------------------------
+
+    def _on_page_message(self, msg: PageMessage) -> None:
+        """A message from a tab's script (:mod:`dkmp.gui.stopline`), in the line's thread."""
+        if msg.kind == "stop":
+            trigger = self.trigger  # read once, no lock: a stop must not wait for anything
+            received = time.monotonic()
+            if trigger is not None:
+                trigger.stop("stop_key", f"{msg.fields.get('key') or 'a key'} on a tab")
+                self._stop_received = received
+            delay = msg.delay_s
+            self.log.event(
+                "stop",
+                f"stop key {msg.fields.get('key')!r} from a tab"
+                + (
+                    ""
+                    if delay is None
+                    else f"; it reached the server {delay * 1e3:.0f} ms after the press"
+                )
+                + ("" if trigger is not None else "; nothing to stop"),
+            )
+            self._say("Stopped: the robot holds where it is." if trigger else "Nothing to stop.")
+            return
+        if msg.kind == "hello":
+            self._on_hello(msg)
+        elif msg.kind == "bye":
+            self.log.event("tab", f"tab {msg.client_id}: its page is closing or reloading")
+
+    def _on_hello(self, msg: PageMessage) -> None:
+        """A page loaded; the page it replaced in the same tab, if any: a reload of the
+        controlling tab keeps control, and the stop its reload caused is recorded so."""
+        previous = msg.fields.get("previous")
+        reloaded = False
+        with self._lock:
+            gone = self._gone_controller
+            if (
+                previous is not None
+                and gone is not None
+                and gone[0] == previous
+                and time.monotonic() - gone[1] <= RELOAD_WINDOW_S
+                and msg.client_id in self._role_handles
+            ):
+                self._gone_controller = None
+                self.controller = msg.client_id
+                reloaded = True
+                trigger, outcome, entry = self._stopped_by_tab
+                if trigger is not None:
+                    trigger.reloaded()
+                if outcome is not None and outcome.stop_cause == "tab_closed":
+                    self.outcome = dataclasses.replace(
+                        outcome,
+                        stop_cause="tab_reloaded",
+                        message=outcome.message.replace(
+                            STOP_CAUSES["tab_closed"], STOP_CAUSES["tab_reloaded"]
+                        ),
+                    )
+                    if entry is not None:
+                        self.log.update(entry, outcome=self.outcome.to_dict())
+                    self.h_outcome.content = "**Outcome record**\n\n" + markdown_table(
+                        outcome_rows(self.outcome)
+                    )
+        if reloaded:
+            self.log.event(
+                "tab",
+                f"the controlling tab was reloaded (now tab {msg.client_id}): it keeps control",
+            )
+            self._update_roles()
+            self._refresh()
+            self._rearm()
 
     def _notify(self, client: Any, title: str, body: str) -> None:
         if client is None:
@@ -567,6 +742,51 @@ class SurgeonApp:
         client.camera.position = tuple(float(v) for v in pose[0])
         client.camera.look_at = tuple(float(v) for v in pose[1])
 
+    def _set_initial_camera(self) -> None:
+        """viser's own *Reset View* goes where :meth:`_aim_camera` does (not to its default,
+        from which the scene is a speck)."""
+        pose = self.view_pose
+        if pose is None:
+            return
+        self.drawer.set_view(*pose)
+        camera = self.server.initial_camera
+        camera.up = (0.0, 0.0, 1.0)
+        camera.fov = float(self.view.fov)
+        camera.position = tuple(float(v) for v in pose[0])
+        camera.look_at = tuple(float(v) for v in pose[1])
+
+    @_guarded
+    def _on_view(self, event: Any) -> None:
+        """*View from the camera*: this tab's view back to the scene camera's."""
+        if event.client is not None:
+            self._aim_camera(event.client)
+
+    def _limit_zoom(self, client: Any) -> None:
+        """Keep a tab's view between :data:`ZOOM_LIMITS` of the starting distance: one turn
+        of the wheel must not fly into the cloud, nor out to where it is a speck.  Only once
+        the tab has taken the scene's view (before, it reports the browser's default camera,
+        which the app's aim is about to replace)."""
+        pose = self.view_pose
+        if pose is None:
+            return
+        try:
+            position = np.asarray(client.camera.position, float)
+            target = np.asarray(client.camera.look_at, float)
+        except Exception:  # noqa: BLE001 (the tab is gone)
+            return
+        start = float(np.linalg.norm(pose[0] - pose[1]))
+        if client.client_id not in self._in_view:
+            if np.linalg.norm(position - pose[0]) > 1e-3 * start:
+                return
+            self._in_view.add(client.client_id)
+        offset = position - target
+        distance = float(np.linalg.norm(offset))
+        low, high = ZOOM_LIMITS[0] * start, ZOOM_LIMITS[1] * start
+        if distance <= 0 or low <= distance <= high:
+            return
+        clamped = min(max(distance, low), high)
+        client.camera.position = tuple(float(v) for v in target + offset * (clamped / distance))
+
     # -- model ---------------------------------------------------------------------------------
 
     def _load_model(self, load: Callable[[], Any]) -> None:
@@ -580,6 +800,8 @@ class SurgeonApp:
         else:
             with self._lock:
                 self.policy = policy
+                if self.phase is Phase.PICKING:  # the scene came first: picking starts now
+                    self.landmarks.start_timer()
             summary = getattr(policy, "training_summary", {}) or {}
             self.log.set_model({"label": self.model_label, "training_summary": summary})
         finally:
@@ -652,8 +874,13 @@ class SurgeonApp:
             {n: " (proposed)" for n in proposed},
         )
 
-    def _show_view(self, view: Any, new_step: bool) -> None:
-        proposal = self._propose(view) if new_step and self.propose else None
+    def _show_view(
+        self, view: Any, new_step: bool, carry: dict[str, np.ndarray] | None = None
+    ) -> None:
+        """Show a new view: a new scene to pick on (``new_step``; ``carry``: landmarks kept
+        from the attempt before, a retry), or the same retraction's scene after the motion
+        (the plan's drawings go: they were of the scene before)."""
+        proposal = self._propose(view) if new_step and self.propose and not carry else None
         cloud = view.cloud
         if len(cloud) > self.max_points:
             keep = np.random.default_rng(0).choice(len(cloud), self.max_points, replace=False)
@@ -661,8 +888,16 @@ class SurgeonApp:
         with self._lock:
             self.view, self.cloud = view, cloud
             self.drawer.cloud(cloud)
+            self._set_initial_camera()
             if view.image is not None:
                 self.h_image.image = view.image
+            if not new_step:
+                # The scene after the motion: the landmarks and arrows were of the scene
+                # before it; the executed path and the grasper stay.
+                self.drawer.remove("prediction")
+                self.drawer.remove("feature")
+                self.drawer.remove("gizmo")
+                self.drawer.landmarks({}, None)
             if new_step:
                 self.landmarks.reset()
                 self.plan = self.outcome = self.attribution = self.refusal = None
@@ -687,8 +922,20 @@ class SurgeonApp:
                     self._generation += 1
                     self.landmarks.prefill(proposal)
                     self._draw_landmarks()
+                if carry:
+                    self._generation += 1
+                    self.landmarks.carry_over(carry)
+                    self._draw_landmarks()
+                if self.policy is not None:
+                    self.landmarks.start_timer()
                 name = self.landmarks.active
-                if proposal is None:
+                if carry:
+                    self.message = (
+                        f"Step {view.step + 1}, attempt {self._attempt}: the landmarks are "
+                        f"carried over; click the **{LANDMARK_TITLES[name].lower()}** where the "
+                        "grasper holds now."
+                    )
+                elif proposal is None:
                     self.message = (
                         f"Step {view.step + 1}: click the **{LANDMARK_TITLES[name].lower()}**."
                     )
@@ -708,6 +955,7 @@ class SurgeonApp:
             self.drawer.demonstrated(self.source.demonstrated)
         self._refresh()
         if proposal is not None:
+            self._changed_at = time.monotonic()
             self._replan()  # all five proposed: the prediction follows without a click
 
     # -- picking -------------------------------------------------------------------------------
@@ -745,6 +993,7 @@ class SurgeonApp:
         proposed landmark, and plan again when all five are set."""
         with self._lock:
             self._generation += 1
+            self._changed_at = time.monotonic()
             self._withdraw("the landmarks changed")
             self.drawer.remove("gizmo")
             self._draw_landmarks()
@@ -779,20 +1028,34 @@ class SurgeonApp:
         self._replan()
 
     def _withdraw(self, why: str) -> None:
-        """Take a shown plan back: clear its drawing, disarm the robot (nothing moved)."""
+        """Take a shown plan back: clear its drawing, disarm the robot (nothing moved); call
+        under the lock.  An override or an acceptance belonged to that plan: gone too."""
         if self.trigger is not None:
             # Armed or not yet (its job still queued): a stopped GuiTrigger never confirms.
-            self.trigger.stop(why)
+            self.trigger.stop("withdrawn", why)
             self.trigger = None
         self.plan = self.attribution = self.refusal = None
         self.validation_error = None
         self.override = False
+        self._override_generation = self._accepted_generation = -1
         self.h_override.visible = False
         self.h_override.value = False
         self.h_warning.visible = False
+        self.h_accept.visible = False
+        self.h_confirm.disabled = True
         self.drawer.remove("prediction")
         self.drawer.remove("feature")
         self.h_prediction.content = "Set the five landmarks first."
+
+    def _change_begins(self, why: str) -> None:
+        """Something the plan depends on starts to change (a *Pick again*, a drag): the plan
+        is withdrawn and every trigger disarmed now, before the change lands; call under the
+        lock."""
+        self._generation += 1
+        self._changed_at = time.monotonic()
+        self._withdraw(why)
+        if self.phase is Phase.PLANNED:
+            self.phase = Phase.PICKING
 
     def _landmarks_editable(self) -> bool:
         """Whether a pick, drag, undo or reset may change the landmarks now (call under the
@@ -803,27 +1066,62 @@ class SurgeonApp:
         self._say(f"Not now: {self.phase.value}.")
         return False
 
-    @_guarded
-    def _on_repick(self, event: Any) -> None:
-        if not self._controls(event):
-            return
+    def _named_landmark(self, event: Any, what: str) -> str:
         words = {LANDMARK_TITLES[n].split(" ")[0]: n for n in LANDMARK_NAMES}
         name = words.get(event.target.value)
         if name is None:
-            raise InputError(f"pick again: unknown landmark {event.target.value!r}")
+            raise InputError(f"{what}: unknown landmark {event.target.value!r}")
+        return name
+
+    @_guarded
+    def _on_repick(self, event: Any) -> None:
+        """*Pick again*: the plan is withdrawn now, before the new click."""
+        if not self._controls(event):
+            return
+        name = self._named_landmark(event, "pick again")
         with self._lock:
             if not self._landmarks_editable():
                 return
+            self._change_begins(f"pick again: {name}")
+            self.drawer.remove("gizmo")
             self.landmarks.select(name)
             self._draw_landmarks()
+            self.message = f"Click the **{LANDMARK_TITLES[name].lower()}** again."
+        self._refresh()
+
+    @_guarded
+    def _on_drag(self, event: Any) -> None:
+        """*Drag*: a handle on the landmark; the plan goes when the handle is grabbed."""
+        if not self._controls(event):
+            return
+        name = self._named_landmark(event, "drag")
+        with self._lock:
+            if not self._landmarks_editable():
+                return
             point = self.landmarks.get(name)
-            if point is not None:
+            if point is None:
+                self.message = f"The {LANDMARK_TITLES[name].lower()} is not set yet: click it."
+            else:
                 self.drawer.handle_for(
-                    name, point, lambda client, where: self._on_handle_released(client, where, name)
+                    name,
+                    point,
+                    lambda client, where: self._on_handle_released(client, where, name),
+                    on_grab=lambda client: self._on_handle_grabbed(client, name),
                 )
-            self.message = f"Click the **{LANDMARK_TITLES[name].lower()}** again" + (
-                ", or drag its handle." if point is not None else "."
-            )
+                self.message = (
+                    f"Drag the handle of the **{LANDMARK_TITLES[name].lower()}** to move it."
+                )
+        self._refresh()
+
+    @_guarded
+    def _on_handle_grabbed(self, client_id: int, name: str) -> None:
+        """The handle of landmark ``name`` was grabbed: the plan goes before the drag lands."""
+        if client_id != self.controller:
+            return
+        self.log.event("drag", f"the handle of {name} was grabbed")
+        with self._lock:
+            if self._landmarks_editable():
+                self._change_begins(f"drag: {name}")
         self._refresh()
 
     @_guarded
@@ -831,8 +1129,10 @@ class SurgeonApp:
         """The handle of landmark ``name`` was dragged to ``position`` (that landmark moves,
         whichever one the sequence has active)."""
         if client_id != self.controller:
-            self._say(f"Tab {client_id} is watching: its drag is ignored.")
+            self._say("A watching tab's drag is ignored.")
             return
+        where = np.round(position, 4).tolist()
+        self.log.event("drag", f"the handle of {name} was let go at {where}")
         self.move_landmark(name, position)
 
     @_guarded
@@ -904,17 +1204,23 @@ class SurgeonApp:
         except InputError as exc:
             with self._lock:
                 self.validation_error = str(exc)
-                self.h_prediction.content = f"⚠ **These landmarks are not valid:** {exc}"
+                self.h_prediction.content = (
+                    f"⚠ **These landmarks are not valid:** {validation_words(str(exc))}."
+                )
                 self.message = "Pick the landmark the message names again (or undo)."
             self.log.event("validation", str(exc))
             self._refresh()
+            with self._lock:
+                self._settled_generation = max(self._settled_generation, generation)
             return
         plan = self.source.plan(self.policy, points)
         attribution = None
+        t0 = time.perf_counter()
         try:
             attribution = self.policy.explain(points)
         except Exception as exc:  # noqa: BLE001 (the arrows are drawn without emphasis)
             self.log.event("attribution", _message_of(exc))
+        self.attribution_seconds = time.perf_counter() - t0
         with self._lock:
             if generation != self._generation:
                 return
@@ -929,19 +1235,79 @@ class SurgeonApp:
             # Shown once drawn: whoever sees the plan sees it on the page too.
             self.plan, self.attribution = plan, attribution
             self.phase = Phase.PLANNED
+            if self._changed_at is not None:
+                self.plan_shown_seconds = time.monotonic() - self._changed_at
             self.h_prediction.content = self._prediction_text()
             inside = plan.verdict.in_distribution
             self.h_override.visible = not inside and self.source.can_execute
-            self.h_warning.content = _warning_html(plan.verdict)
+            self.h_warning.content = _warning_html(plan.verdict, self._override_line())
             self.h_warning.visible = not inside
-            self.message = "Check the prediction." + (
-                " Press Confirm to retract." if inside and self.source.can_execute else ""
-            )
+            block = self._arm_block()
+            if not self.source.can_execute:
+                self.message = "Check the prediction."
+            elif self.landmarks.needs_acceptance:
+                self.message = (
+                    "Check the pre-filled landmarks and the prediction, then press **Accept "
+                    "the landmarks** (or correct any with its button)."
+                )
+            else:
+                self.message = "Check the prediction." + (
+                    " Press Confirm to retract." if block is None else ""
+                )
         self._refresh()
         if self.source.kind == "recorded":
             self._log_plan(None)
-        elif inside or self.override:
+        elif block is None:
             self._arm(plan, generation)
+        with self._lock:
+            self._settled_generation = max(self._settled_generation, generation)
+
+    # -- arming: one plan, looked at -------------------------------------------------------
+
+    def _arm_block(self) -> str | None:
+        """Why the plan shown may not arm the robot now, in words (None: it may).  The one
+        place that decides it: the arming, Confirm, the banner and the robot's text read it.
+        Call under the lock."""
+        plan = self.plan
+        if plan is None or self.phase is not Phase.PLANNED:
+            return "there is no plan shown"
+        if not self.source.can_execute:
+            return "a recorded scene has no robot"
+        if self.refusal:
+            return f"the robot refused this plan ({self.refusal})"
+        if self.controller is None:
+            return "no tab controls the surgery"
+        if not plan.verdict.in_distribution and self._override_generation != self._generation:
+            return (
+                "the scene is outside the training envelope; the robot is armed only after "
+                "you tick the override and confirm it in its dialog"
+            )
+        if self.landmarks.needs_acceptance and self._accepted_generation != self._generation:
+            return "the pre-filled landmarks are not accepted yet (press Accept the landmarks)"
+        return None
+
+    @property
+    def armed(self) -> bool:
+        """The robot waits for Confirm with the plan shown: the trigger is armed and nothing
+        the plan depends on has changed since.  What every part of the page shows."""
+        with self._lock:
+            trigger = self.trigger
+            return trigger is not None and trigger.armed and self._arm_block() is None
+
+    def _override_line(self) -> str:
+        """The banner's last line, from the same state as everything else."""
+        if self._override_generation == self._generation and self.plan is not None:
+            if self.armed:
+                return "Override confirmed: the robot is armed despite this warning."
+            return "Override confirmed: arming the robot despite this warning."
+        return "The robot is not armed: tick the override, then confirm it in its dialog."
+
+    @property
+    def plan_settled(self) -> bool:
+        """Whether the plan of the current landmarks is done with: drawn, and armed if it
+        is to be (a validation error settles it too)."""
+        with self._lock:
+            return self._settled_generation == self._generation
 
     def _prediction_text(self) -> str:
         plan = self.plan
@@ -952,6 +1318,12 @@ class SurgeonApp:
             f"Endpoint region (calibrated): {1e3 * float(plan.prediction.endpoint_radius):.1f} mm "
             "radius; band: ±2 σ of the ProMP.",
         ]
+        if self.plan_shown_seconds is not None:
+            parts.append(
+                f"On the page {self.plan_shown_seconds:.2f} s after your last change (the "
+                f"prediction {plan.predict_seconds * 1e3:.2f} ms of it, the explanation "
+                f"{getattr(self, 'attribution_seconds', 0.0) * 1e3:.0f} ms, the drawing the rest)."
+            )
         if self.view is not None and self.view.exact is not None:
             err = np.linalg.norm(plan.landmarks - self.view.exact, axis=1) * 1e3
             parts.append(
@@ -964,18 +1336,101 @@ class SurgeonApp:
 
     @_guarded
     def _on_override(self, event: Any) -> None:
+        """The override box: ticking it disarms what may be armed and asks, in a dialog that
+        names why the scene is outside the envelope, for a second confirmation; only that
+        arms the robot, for this plan.  Unticking it disarms."""
+        if event.client_id is None:  # the server set the box itself (a withdrawn plan)
+            return
         if not self._controls(event):
             return
         with self._lock:
-            self.override = bool(self.h_override.value)
+            ticked = bool(self.h_override.value)
             plan, generation = self.plan, self._generation
-            if not self.override and self.trigger is not None:
-                self.trigger.stop("override withdrawn")
+            if self.trigger is not None:
+                self.trigger.stop("withdrawn", "the override was changed")
                 self.trigger = None
-        self.log.event("override", f"override {'set' if self.override else 'cleared'}")
+            self._override_generation = -1
+            self.override = False
+        self.log.event("override", "override ticked" if ticked else "override cleared")
         self._refresh()
-        if self.override and plan is not None and self.phase is Phase.PLANNED:
-            self._arm(plan, generation)
+        if ticked and plan is not None and self.phase is Phase.PLANNED:
+            self._ask_override(event.client, plan, generation)
+
+    def _ask_override(self, client: Any, plan: Any, generation: int) -> None:
+        """The second confirmation of an override, on the tab that ticked it."""
+        if client is None:
+            return
+        reasons = verdict_reasons(plan.verdict)
+        modal = client.gui.add_modal("Arm the robot outside the training envelope?")
+        with modal:
+            client.gui.add_markdown(
+                "The model was not trained on scenes like this one:\n\n"
+                + "\n".join(f"- {r}" for r in reasons)
+                + "\n\nIts prediction may be wrong. Arm the robot with **this** plan anyway? "
+                "Any change of the landmarks withdraws it."
+            )
+            arm = client.gui.add_button("Arm despite the warning", color="red")
+            cancel = client.gui.add_button("Cancel", color="gray")
+
+        @arm.on_click
+        def _(event: Any) -> None:
+            modal.close()
+            self._confirm_override(event, generation, reasons)
+
+        @cancel.on_click
+        def _(event: Any) -> None:
+            modal.close()
+            with self._lock:
+                self.h_override.value = False
+            self.log.event("override", "override cancelled in its dialog")
+            self._refresh()
+
+    @_guarded
+    def _confirm_override(self, event: Any, generation: int, reasons: list[str]) -> None:
+        if not self._controls(event):
+            return
+        with self._lock:
+            if (
+                generation != self._generation
+                or self.phase is not Phase.PLANNED
+                or not self.h_override.value
+            ):
+                self.message = "The plan changed since the override was ticked: tick it again."
+                stale = True
+            else:
+                self._override_generation = generation
+                self.override = True
+                plan, stale = self.plan, False
+        if stale:
+            self._refresh()
+            return
+        self.log.event("override", "override confirmed despite: " + "; ".join(reasons))
+        self._refresh()
+        self._arm(plan, generation)
+
+    @_guarded
+    def _on_accept(self, event: Any) -> None:
+        """*Accept the landmarks*: the surgeon has looked at the pre-filled (or carried over)
+        landmarks; the plan on them may now arm the robot."""
+        if not self._controls(event):
+            return
+        with self._lock:
+            if self.phase is not Phase.PLANNED or self.plan is None:
+                self.message = "Nothing to accept yet."
+                plan = None
+            else:
+                self.landmarks.accept()
+                self._accepted_generation = self._generation
+                plan, generation = self.plan, self._generation
+                block = self._arm_block()
+                self.message = "Landmarks accepted." + (
+                    " Press Confirm to retract." if block is None else ""
+                )
+        self._refresh()
+        if plan is not None:
+            self.log.event("accept", "the pre-filled landmarks were accepted")
+            if block is None:
+                self._arm(plan, generation)
 
     # -- execution -----------------------------------------------------------------------------
 
@@ -992,9 +1447,19 @@ class SurgeonApp:
             if generation != self._generation or trigger is not self.trigger:
                 return
             allow_ood = self.override
-        outcome = self.source.execute(plan, trigger, allow_ood, self._make_watch())
+        outcome = self.source.execute(plan, trigger, allow_ood, self._make_watch(trigger))
+        held = time.monotonic()
         with self._lock:
             current = generation == self._generation and trigger is self.trigger
+            if outcome.stop_cause == "tab_closed" and trigger.stop_cause == "tab_reloaded":
+                # The tab came back (a reload) before the executor's record was made.
+                outcome = dataclasses.replace(
+                    outcome,
+                    stop_cause="tab_reloaded",
+                    message=outcome.message.replace(
+                        STOP_CAUSES["tab_closed"], STOP_CAUSES["tab_reloaded"]
+                    ),
+                )
             if not outcome.moved:
                 if self.trigger is trigger:
                     self.trigger = None
@@ -1005,7 +1470,7 @@ class SurgeonApp:
                         self.refusal = outcome.message
                     self.log.event("refused", outcome.message)
                 else:  # withdrawn: landmarks changed, tab gone, override off, control passed
-                    self.log.event("not_confirmed", f"{outcome.message} ({trigger.stop_cause})")
+                    self.log.event("not_confirmed", f"{outcome.message} ({outcome.stop_cause})")
                 self._refresh()
                 if current and outcome.stop_reason != "refused":
                     self._rearm()
@@ -1013,9 +1478,25 @@ class SurgeonApp:
             self.outcome = outcome
             self.trigger = None
             self.phase = Phase.EXECUTED
+            self._cut_asked = False
             if self.propose:  # confirmed and executed: the liver bed's lowest point is known
                 self._known_start = np.asarray(plan.landmarks[0], float).copy()
+            received, self._stop_received = self._stop_received, None
+        if received is not None and outcome.stop_reason == "operator_stop":
+            latency = {
+                "cause": outcome.stop_cause,
+                "server_to_hold_ms": round((held - received) * 1e3, 1),
+            }
+            self.stop_latencies.append(latency)
+            self.log.event(
+                "stop",
+                f"the robot held {latency['server_to_hold_ms']:.0f} ms after the stop reached "
+                "the server",
+            )
         self._log_plan(outcome)
+        if outcome.stop_cause == "tab_closed":
+            with self._lock:
+                self._stopped_by_tab = (trigger, outcome, self._entry)
         self._show_outcome(outcome)
         try:  # the scene under tension, as the camera sees it now
             self._show_view(self.source.observe(), new_step=False)
@@ -1026,19 +1507,15 @@ class SurgeonApp:
         """Arm the robot again with the plan shown (after a tab change withdrew it)."""
         with self._lock:
             plan = self.plan
-            if (
-                plan is None
-                or self.phase is not Phase.PLANNED
-                or self.trigger is not None
-                or self.refusal is not None
-                or not (plan.verdict.in_distribution or self.override)
-            ):
+            if self.trigger is not None or self._arm_block() is not None:
                 return
             generation = self._generation
         self._arm(plan, generation)
 
-    def _make_watch(self) -> Callable:
-        """The executor's watch: after every control period, in the worker thread."""
+    def _make_watch(self, trigger: GuiTrigger) -> Callable:
+        """The executor's watch: after every control period, in the worker thread.  It paces
+        the simulated robot to the wall clock in short sleeps and never once the trigger has
+        stopped: the executor sees a stop at its next control period."""
         state = {"wall0": None, "robot0": None, "last": 0.0, "path": [], "t": [], "f": []}
         failed = []
 
@@ -1072,10 +1549,10 @@ class SurgeonApp:
                 self.drawer.motion(grasper, np.array(state["path"]), membrane)
                 self._plot_force(np.array(state["t"]), np.array(state["f"]))
                 self.h_robot.content = self._robot_text()
-            if self.realtime:
+            if self.realtime and trigger.state() is not TriggerState.STOPPED:
                 ahead = (robot_now - state["robot0"]) - (now - state["wall0"])
                 if ahead > 0:
-                    time.sleep(min(ahead, 0.1))
+                    time.sleep(min(ahead, 0.02))
 
         return watch
 
@@ -1113,7 +1590,8 @@ class SurgeonApp:
                 return
             exact = None if view is None else view.exact
             entry = {
-                "step": self.source.step,
+                "step": self.source.step + 1,  # counted from 1, as the page says
+                "attempt": self._attempt,
                 "next_class": None if view is None else view.next_class,
                 "landmarks": dict(zip(LANDMARK_NAMES, plan.landmarks.tolist())),
                 "exact_landmarks": None
@@ -1125,13 +1603,15 @@ class SurgeonApp:
                     zip(LANDMARK_NAMES, (np.linalg.norm(plan.landmarks - exact, axis=1) * 1e3))
                 ),
                 "picking_seconds": self.landmarks.picking_seconds,
+                "seconds_per_landmark": dict(self.landmarks.times),
+                "plan_shown_seconds": self.plan_shown_seconds,
+                "carried_over": self.landmarks.carried,
                 "clicks": self.landmarks.clicks,
                 "proposal": self.landmarks.proposal_summary(),
                 "corrections": self.landmarks.corrections if self.landmarks.proposal else None,
                 "prediction": plan.to_dict(),
                 "attribution": None if self.attribution is None else self.attribution.to_dict(),
                 "allowed_ood": bool(self.override),
-                "controlling_tab": self.controller,
                 "outcome": None if outcome is None else outcome.to_dict(),
                 "cut": None,
             }
@@ -1144,8 +1624,19 @@ class SurgeonApp:
             return
         with self._lock:
             trigger = self.trigger
-            if self.phase is not Phase.PLANNED or trigger is None or not trigger.armed:
-                self._say("Nothing to confirm: the robot is not armed.")
+            if not self.armed:
+                block = self._arm_block()
+                self.message = "Nothing to confirm: the robot is not armed" + (
+                    f" ({block})." if block else "."
+                )
+                armed = False
+            else:
+                armed = True
+        if not armed:
+            self._refresh()
+            return
+        with self._lock:
+            if trigger is not self.trigger or not self.armed:  # changed in between
                 return
             trigger.confirm(event.client_id)
             # From the confirm on, the landmarks and the plan are fixed (no re-pick, drag,
@@ -1163,9 +1654,41 @@ class SurgeonApp:
         if trigger is None:
             self._say("Nothing to stop.")
             return
-        trigger.stop(f"the Stop button of tab {event.client_id}")
+        trigger.stop("stop_button")
+        with self._lock:
+            self._stop_received = time.monotonic()
         self.log.event("stop", f"tab {event.client_id} pressed Stop")
         self._say("Stopped: the robot holds where it is.")
+
+    # -- after a stopped retraction: retry ---------------------------------------------------
+
+    @_guarded
+    def _on_retry(self, event: Any) -> None:
+        """*Retry from here*: a stopped retraction is planned again from where the tissue is
+        now (a new view; the landmarks on the liver and the line carried over to be looked
+        at, the grasp picked again where the grasper holds now)."""
+        if not self._controls(event):
+            return
+        with self._lock:
+            out = self.outcome
+            if self.phase is not Phase.EXECUTED or out is None or out.ok or not out.moved:
+                self._say("Nothing to retry: Retry is for a stopped retraction.")
+                return
+            keep = {n: self.landmarks.get(n) for n in ("start", "left", "right", "next")}
+            self.phase = Phase.CUTTING
+            self.message = "Observing the scene again..."
+            self._attempt += 1
+        self.log.event("retry", f"retry {self._attempt} of step {self.source.step + 1}")
+        self._refresh()
+        self._submit(self._job_retry, keep)
+
+    def _job_retry(self, keep: dict[str, np.ndarray]) -> None:
+        # The arm held where the stop left it; the tissue and its controller come to rest in
+        # the time a retry takes before the scene is observed again (the simulated robot's
+        # hold commands its measured tip, so a retry straight away would start with the
+        # arm settling: a force step the executor rightly refuses).
+        self.source.settle(RETRY_SETTLE_S)
+        self._show_view(self.source.observe(), new_step=True, carry=keep)
 
     # -- cut and the next step -----------------------------------------------------------------
 
@@ -1177,9 +1700,51 @@ class SurgeonApp:
             if self.phase is not Phase.EXECUTED or self.outcome is None:
                 self._say("Nothing to cut: retract first.")
                 return
-            self.phase = Phase.CUTTING
+            out = self.outcome
+            if not out.ok and not self._cut_asked:
+                self._cut_asked = True
+                ask = True
+            else:
+                ask = False
+                self.phase = Phase.CUTTING
+        if ask:
+            self._ask_cut(event.client, out)
+            return
         self._refresh()
         self._submit(self._job_cut)
+
+    def _ask_cut(self, client: Any, outcome: Any) -> None:
+        """Cut after a stopped retraction: asked once (the tension may not be what the cut
+        needs)."""
+        if client is None:
+            return
+        why = outcome.stop_reason.replace("_", " ") + (
+            f" ({STOP_CAUSES.get(outcome.stop_cause, outcome.stop_cause)})"
+            if outcome.stop_cause
+            else f" ({outcome.fault})"
+            if outcome.fault
+            else ""
+        )
+        modal = client.gui.add_modal("Cut after a stopped retraction?")
+        with modal:
+            client.gui.add_markdown(
+                f"The retraction ended early: {why}, at {outcome.final_force_N:.2f} N of "
+                f"{outcome.force_limit_N} N. The gallbladder may not be under the tension the "
+                "cut needs. Cut anyway, or close this and press **Retry from here**."
+            )
+            cut = client.gui.add_button("Cut anyway", color="orange")
+            cancel = client.gui.add_button("Cancel", color="gray")
+
+        @cut.on_click
+        def _(event: Any) -> None:
+            modal.close()
+            self._on_cut(event)
+
+        @cancel.on_click
+        def _(event: Any) -> None:
+            modal.close()
+            with self._lock:
+                self._cut_asked = False
 
     def _job_cut(self) -> None:
         cut = self.source.cut()
@@ -1193,6 +1758,8 @@ class SurgeonApp:
             f"{cut['force_after_cut_N']:.2f} N; dissection progress {cut['progress']:.0%}."
         )
         more = self.source.next_step()
+        with self._lock:
+            self._attempt = 1
         if not more:
             with self._lock:
                 self.phase = Phase.DONE
@@ -1218,6 +1785,34 @@ class SurgeonApp:
             time.sleep(0.05)
         return False
 
+    def show_progress(self, text: str) -> None:
+        """What the model's loading is doing (a default model is simulated and trained the
+        first time: minutes), for the page's title."""
+        with self._lock:
+            self.model_progress = str(text)[:200]
+        self._refresh()
+
+    def interrupt(self, timeout: float = 30.0) -> bool:
+        """The server is interrupted (Ctrl-C, a stop signal): stop the robot, log it, and wait
+        until the retraction's record is made (the arm holds); True when it was in time."""
+        with self._lock:
+            trigger = self.trigger
+            moving = self.phase is Phase.MOVING
+        if trigger is not None:
+            trigger.stop("interrupted")
+        self.log.event(
+            "interrupted",
+            "the server was interrupted" + ("; the robot holds where it is" if moving else ""),
+        )
+        if self._closed:
+            return True
+        done = self._worker.submit(lambda: None)  # after the job that runs the motion
+        try:
+            done.result(timeout=timeout)
+        except concurrent.futures.TimeoutError:
+            return False
+        return True
+
     def close(self) -> None:
         """Stop any motion, the worker and the server; save the log."""
         if self._closed:
@@ -1226,7 +1821,7 @@ class SurgeonApp:
             self._closed = True
             self._generation += 1  # queued plans and executions are dropped
             if self.trigger is not None:
-                self.trigger.stop("the server is closing")
+                self.trigger.stop("interrupted", "the server is closing")
                 self.trigger = None
         # The scene is closed by the thread that rendered it (MuJoCo's GL context is its own).
         closing = self._worker.submit(self._run_job, self.source.close)
@@ -1237,6 +1832,7 @@ class SurgeonApp:
         finally:
             self._worker.shutdown(wait=False, cancel_futures=True)
             self.log.save()
+            self.stopline.close()
             self.server.stop()
 
     def __enter__(self) -> SurgeonApp:
@@ -1262,15 +1858,17 @@ def _proposal_note(p: Proposed | None, proposed: bool, corrected: bool, done: bo
     return f" — *proposal uncertain (confidence {p.confidence:.2f}): click it*"
 
 
-def _warning_html(verdict: Any) -> str:
-    """The out-of-distribution warning as a red banner (HTML; the reason escaped)."""
+def _warning_html(verdict: Any, armed_line: str) -> str:
+    """The out-of-distribution warning as a red banner (HTML; the reasons in words,
+    escaped), ending with what the robot does (``armed_line``, from the app's one state)."""
     import html
 
-    why = verdict.message().removeprefix("outside the training envelope: ")
+    reasons = "".join(f"<li>{html.escape(r)}</li>" for r in verdict_reasons(verdict))
     return (
         '<div style="background:#c92a2a;color:white;padding:8px 10px;border-radius:4px;'
-        'font-size:0.9em"><b>⚠ Outside what the model was trained on.</b><br>'
-        f"{html.escape(why)}<br><i>The robot is not armed unless you override.</i></div>"
+        'font-size:0.9em"><b>⚠ Outside what the model was trained on.</b>'
+        f'<ul style="margin:4px 0 4px 18px;padding:0">{reasons}</ul>'
+        f"<i>{html.escape(armed_line)}</i></div>"
     )
 
 

@@ -165,7 +165,8 @@ def _interrupt(signum: int, frame: object) -> None:
 
 
 def run_gui(args: argparse.Namespace) -> int:
-    """Run ``dkmp gui`` until Ctrl-C; returns the exit status (0)."""
+    """Run ``dkmp gui`` until Ctrl-C (or SIGTERM, SIGHUP): the robot holds, the log records
+    the interruption, and the KeyboardInterrupt goes on to dkmp's main (exit status 130)."""
     from dkmp.cli import UsageError
     from dkmp.gui.app import SurgeonApp, check_host, is_loopback
     from dkmp.gui.sources import LiveSource, RecordedSource
@@ -202,8 +203,12 @@ def run_gui(args: argparse.Namespace) -> int:
             6 if args.steps is None else args.steps,
         )
 
+    shown: list = []  # the app, once it exists: the model's progress goes to its page too
+
     def say(text: str) -> None:
         print(f"dkmp gui: {text}", file=sys.stderr, flush=True)
+        if shown:
+            shown[0].show_progress(text)
 
     log = args.log
     if log is None:
@@ -211,9 +216,10 @@ def run_gui(args: argparse.Namespace) -> int:
         log = DEFAULT_LOG_DIR / f"surgery-{stamp}.json"
     load, label = _model_loader(args, source, say)
     if threading.current_thread() is threading.main_thread():
-        # A service manager's stop (SIGTERM) ends it like Ctrl-C: the robot holds, the log
-        # is saved.
+        # A service manager's stop (SIGTERM) or a closed terminal (SIGHUP) ends it like
+        # Ctrl-C: the robot holds, the log says so, the exit status is 130.
         signal.signal(signal.SIGTERM, _interrupt)
+        signal.signal(signal.SIGHUP, _interrupt)
     app = SurgeonApp(
         source,
         load,
@@ -226,6 +232,7 @@ def run_gui(args: argparse.Namespace) -> int:
         propose=args.propose,
         proposer=proposer,
     )
+    shown.append(app)
     try:
         if not is_loopback(host):
             say(
@@ -239,8 +246,10 @@ def run_gui(args: argparse.Namespace) -> int:
         while True:
             time.sleep(0.5)
     except KeyboardInterrupt:
-        say("stopping")
+        say("interrupted: the robot holds; stopping")
+        if not app.interrupt():
+            say("the retraction did not end within 30 s of the stop")
+        raise  # dkmp's main: one line, exit status 130
     finally:
         app.close()
         print(app.log.summary(), flush=True)
-    return 0

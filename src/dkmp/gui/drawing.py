@@ -31,6 +31,11 @@ BAND_COLOR = (90, 160, 255)
 #: The material of every mesh: three.js's standard (PBR) one takes ~10 s to compile under
 #: software WebGL (headless Chromium) and would freeze the page at the first marker.
 MATERIAL = "toon3"
+#: A marker's dark outline: a back-faced sphere this much larger than the marker.
+OUTLINE_SCALE = 1.5
+OUTLINE_COLOR = (20, 20, 20)
+#: How far a label sits from what it names (in marker radii), joined by a leader line.
+LABEL_OFFSET = 7.0
 ROBOT_PATH_COLOR = (40, 40, 40)
 EXECUTED_COLOR = (20, 170, 60)
 FEATURE_COLORS = (
@@ -153,7 +158,10 @@ class FeatureArrow:
     start, end : ndarray, shape (3,)
         From the base landmark to the target one: ``end - start`` is the feature.
     share : float or None
-        Its share of the attribution (0..1; None without one).
+        Its share of the attribution (0..1, the shares sum to 1; None without one): the
+        arrow's thickness.
+    contribution : float or None
+        How far it moved the endpoint from the average scene's (m, the norm over the axes).
     """
 
     index: int
@@ -161,12 +169,14 @@ class FeatureArrow:
     start: np.ndarray
     end: np.ndarray
     share: float | None
+    contribution: float | None = None
 
     @property
     def label(self) -> str:
-        target, base = self.name.split("_from_")
-        text = f"f{self.index + 1} {target} from {base}"
-        return text if self.share is None else f"{text} · {100 * self.share:.0f} %"
+        """Short, for the view: ``f6`` and, with an attribution, what it moved the endpoint
+        (the panel names each feature in full)."""
+        text = f"f{self.index + 1}"
+        return text if self.contribution is None else f"{text} · {1e3 * self.contribution:.0f} mm"
 
 
 def feature_arrows(landmarks: np.ndarray, attribution: Any | None = None) -> list[FeatureArrow]:
@@ -182,6 +192,7 @@ def feature_arrows(landmarks: np.ndarray, attribution: Any | None = None) -> lis
     """
     p = np.asarray(landmarks, float)
     shares: np.ndarray | None = None
+    size = None
     if attribution is not None:
         size = np.linalg.norm(np.asarray(attribution.per_feature, float), axis=1)
         total = float(size.sum())
@@ -196,9 +207,68 @@ def feature_arrows(landmarks: np.ndarray, attribution: Any | None = None) -> lis
                 p[LANDMARK_INDEX[base]].copy(),
                 p[LANDMARK_INDEX[target]].copy(),
                 None if shares is None else float(shares[k]),
+                None if size is None else float(size[k]),
             )
         )
     return arrows
+
+
+def sphere_mesh(radius: float, rings: int = 8, segments: int = 12) -> tuple:
+    """A UV sphere: vertices (V, 3) and triangles (F, 3), outward-facing."""
+    theta = np.linspace(0.0, np.pi, rings + 1)[1:-1]
+    phi = np.linspace(0.0, 2 * np.pi, segments, endpoint=False)
+    ring = np.stack(
+        [
+            np.outer(np.sin(theta), np.cos(phi)),
+            np.outer(np.sin(theta), np.sin(phi)),
+            np.outer(np.cos(theta), np.ones_like(phi)),
+        ],
+        axis=-1,
+    ).reshape(-1, 3)
+    vertices = np.vstack([[0.0, 0.0, 1.0], ring, [0.0, 0.0, -1.0]]) * radius
+    faces = []
+    last = len(vertices) - 1
+    for j in range(segments):
+        k = (j + 1) % segments
+        faces.append((0, 1 + k, 1 + j))
+        base = 1 + (rings - 2) * segments
+        faces.append((last, base + j, base + k))
+    for i in range(rings - 2):
+        for j in range(segments):
+            k = (j + 1) % segments
+            a, b = 1 + i * segments + j, 1 + i * segments + k
+            c, d = a + segments, b + segments
+            faces += [(a, b, d), (a, d, c)]
+    # Wound counter-clockwise seen from outside (the order above is the reverse).
+    return vertices, np.array(faces, dtype=np.int32)[:, ::-1].copy()
+
+
+def place_labels(
+    anchors: np.ndarray, axes: tuple[np.ndarray, np.ndarray], offset: float, taken: list
+) -> np.ndarray:
+    """Positions (K, 3) for labels of ``anchors`` (K, 3), each ``offset`` (m) from its anchor
+    in the view's plane (``axes``: its right and up vectors), in the direction that keeps it
+    farthest, in that plane, from every anchor and every label placed so far (``taken``, a
+    list of plane points, extended).  Greedy: in order, eight directions each."""
+    right, up = (np.asarray(a, float) for a in axes)
+    anchors = np.asarray(anchors, float)
+    plane = np.stack([anchors @ right, anchors @ up], axis=1)
+    angles = np.deg2rad([90, 45, 135, 0, 180, -45, -135, -90])
+    out = np.empty_like(anchors)
+    for i, (a, q) in enumerate(zip(anchors, plane)):
+        others = np.vstack([plane, np.array(taken).reshape(-1, 2)])
+        best, best_gap = None, -1.0
+        for angle in angles:
+            d = np.array([np.cos(angle), np.sin(angle)])
+            spot = q + offset * d
+            gaps = np.linalg.norm(others - spot, axis=1)
+            gap = float(np.min(gaps)) if len(gaps) else np.inf
+            if gap > best_gap + 1e-12:
+                best, best_gap = (d, spot), gap
+        d, spot = best
+        taken.append(spot)
+        out[i] = a + offset * (d[0] * right + d[1] * up)
+    return out
 
 
 def polyline_segments(points: np.ndarray) -> np.ndarray:
@@ -235,9 +305,14 @@ class SceneDrawer:
         return handle
 
     def _polyline(
-        self, key: str, points: np.ndarray, color: tuple[int, int, int], thickness: float
+        self, key: str, points: np.ndarray, color: tuple[int, int, int], width_px: float
     ) -> None:
-        """Draw ``points`` (K, 3) as the line ``/key`` and remember them as drawn."""
+        """Draw ``points`` (K, 3) as the line ``/key``, ``width_px`` screen pixels wide, and
+        remember them as drawn.
+
+        Screen-space width, not world units: three.js's world-unit line shader takes 8–23 s
+        to compile under software WebGL (SwiftShader, headless Chromium) and the page's main
+        thread waits for it, clicks and key presses included."""
         points = np.asarray(points, float)
         self._put(
             key,
@@ -245,7 +320,8 @@ class SceneDrawer:
                 f"/{key}",
                 points=polyline_segments(points).astype(np.float32),
                 colors=color,
-                thickness=thickness,
+                thickness=width_px,
+                thickness_units="screen",
             ),
         )
         self.drawn[key] = points.copy()
@@ -282,6 +358,68 @@ class SceneDrawer:
         )
         self.drawn["cloud"] = xyz
 
+    def set_view(self, position: np.ndarray, target: np.ndarray) -> None:
+        """Where the view looks from and at (scene frame): labels are spread in its plane."""
+        back = np.asarray(position, float) - np.asarray(target, float)
+        back /= np.linalg.norm(back)
+        right = np.cross([0.0, 0.0, 1.0], back)
+        if np.linalg.norm(right) < 1e-9:  # looking straight down
+            right = np.array([1.0, 0.0, 0.0])
+        right /= np.linalg.norm(right)
+        self.view_axes = (right, np.cross(back, right))
+
+    view_axes: tuple[np.ndarray, np.ndarray] = (np.array([1.0, 0, 0]), np.array([0, 1.0, 0]))
+
+    def _marker(self, key: str, name: str, p: np.ndarray, color, radius: float) -> None:
+        """A coloured sphere with a dark outline (a larger back-faced sphere behind it), so
+        that it stands out on tissue and on the tools alike."""
+        position = tuple(float(v) for v in p)
+        vertices, faces = sphere_mesh(OUTLINE_SCALE * radius)
+        self._put(
+            f"{key}/outline",
+            self.scene.add_mesh_simple(
+                f"/{name}_outline",
+                vertices=vertices.astype(np.float32),
+                faces=faces,
+                color=OUTLINE_COLOR,
+                material=MATERIAL,
+                side="back",
+                position=position,
+                cast_shadow=False,
+                receive_shadow=False,
+            ),
+        )
+        self._put(
+            f"{key}/marker",
+            self.scene.add_icosphere(
+                f"/{name}", material=MATERIAL, radius=radius, color=color, position=position
+            ),
+        )
+
+    def _label(self, key: str, name: str, text: str, anchor: np.ndarray, at: np.ndarray) -> None:
+        """A label at ``at`` joined to what it names (``anchor``) by a thin leader line."""
+        self._put(
+            f"{key}/leader",
+            self.scene.add_line_segments(
+                f"/{name}_leader",
+                points=np.array([[anchor, at]], np.float32),
+                colors=(60, 60, 60),
+                thickness=1.0,
+                thickness_units="screen",
+            ),
+        )
+        self._put(
+            f"{key}/label",
+            self.scene.add_label(
+                f"/{name}_label",
+                text,
+                position=tuple(float(v) for v in at),
+                anchor="center-center",
+                font_screen_scale=0.8,
+            ),
+        )
+        self.drawn[f"{key}/label"] = np.asarray(at, float).copy()
+
     def landmarks(
         self,
         points: dict[str, np.ndarray | None],
@@ -289,36 +427,33 @@ class SceneDrawer:
         notes: dict[str, str] | None = None,
     ) -> None:
         """A marker and a label for each landmark set; the active one is ringed.  ``notes``
-        (optional) adds to a landmark's label (e.g. `` (proposed)``)."""
-        for name in LANDMARK_NAMES:
-            p = points.get(name)
+        (optional) adds to a landmark's label (e.g. `` (proposed)``).  The labels are spread
+        in the view's plane so that none covers another (:func:`place_labels`)."""
+        self.remove("landmark/")
+        names = [n for n in LANDMARK_NAMES if points.get(n) is not None]
+        self._label_spots: list = []
+        spots = (
+            place_labels(
+                np.stack([points[n] for n in names]),
+                self.view_axes,
+                LABEL_OFFSET * self.r,
+                self._label_spots,
+            )
+            if names
+            else []
+        )
+        for name, spot in zip(names, spots):
+            p = np.asarray(points[name], float)
             key = f"landmark/{name}"
-            if p is None:
-                self.remove(key)
-                continue
-            self._put(
-                f"{key}/marker",
-                self.scene.add_icosphere(
-                    f"/landmarks/{name}",
-                    material=MATERIAL,
-                    radius=self.r,
-                    color=LANDMARK_COLORS[name],
-                    position=tuple(float(v) for v in p),
-                ),
+            self._marker(key, f"landmarks/{name}", p, LANDMARK_COLORS[name], self.r)
+            self._label(
+                key,
+                f"landmarks/{name}",
+                LANDMARK_LABELS[name] + (notes or {}).get(name, ""),
+                p,
+                spot,
             )
-            label = LANDMARK_LABELS[name] + (notes or {}).get(name, "")
-            self._put(
-                f"{key}/label",
-                self.scene.add_label(
-                    f"/landmarks/{name}/label",
-                    label,
-                    # A child of the marker: its position is relative to the marker's.
-                    position=(0.0, 0.0, 2.5 * self.r),
-                    anchor="bottom-center",
-                    font_screen_scale=0.8,
-                ),
-            )
-            self.drawn[f"{key}/point"] = np.asarray(p, float).copy()
+            self.drawn[f"{key}/point"] = p.copy()
         self.remove("active")
         if active is not None and points.get(active) is not None:
             self._put(
@@ -333,9 +468,12 @@ class SceneDrawer:
                 ),
             )
 
-    def handle_for(self, name: str, point: np.ndarray, on_release: Any) -> None:
-        """A drag handle (translation only) on landmark ``name``; ``on_release(position)`` is
-        called with the scene position (3,) where the surgeon let go of it."""
+    def handle_for(
+        self, name: str, point: np.ndarray, on_release: Any, on_grab: Any = None
+    ) -> None:
+        """A drag handle (translation only) on landmark ``name``: ``on_grab(client_id)`` when
+        the surgeon takes hold of it, ``on_release(client_id, position)`` with the scene
+        position (3,) where they let go."""
         self.remove("gizmo")
         handle = self.scene.add_transform_controls(
             "/gizmo",
@@ -345,17 +483,26 @@ class SceneDrawer:
             position=tuple(float(v) for v in point),
         )
 
-        def released(event: Any) -> None:
-            if getattr(event, "phase", "end") == "end":
+        def changed(event: Any) -> None:
+            phase = getattr(event, "phase", "end")
+            if phase == "start" and on_grab is not None:
+                on_grab(event.client_id)
+            elif phase == "end":
                 on_release(event.client_id, np.asarray(event.target.position, float))
 
-        handle.on_update(released)
+        handle.on_update(changed)
         self._put("gizmo", handle)
 
     def features(self, landmarks: np.ndarray, attribution: Any | None = None) -> None:
-        """The seven feature vectors as labelled arrows, thicker where they mattered more."""
+        """The seven feature vectors as arrows, thicker where they mattered more, each with a
+        short label (``f6 · 8 mm``) placed clear of the landmarks' labels."""
         self.remove("feature")
-        for arrow in feature_arrows(landmarks, attribution):
+        arrows = feature_arrows(landmarks, attribution)
+        taken = list(getattr(self, "_label_spots", []))
+        # Each label starts at 60 % along its arrow (f1..f4 share their base) and moves clear.
+        anchors = np.stack([a.start + 0.6 * (a.end - a.start) for a in arrows])
+        spots = place_labels(anchors, self.view_axes, 0.6 * LABEL_OFFSET * self.r, taken)
+        for arrow, anchor, spot in zip(arrows, anchors, spots):
             weight = 1.0 if arrow.share is None else 0.6 + 3.0 * arrow.share
             color = FEATURE_COLORS[arrow.index]
             self._put(
@@ -369,19 +516,8 @@ class SceneDrawer:
                     head_length=1.6 * self.r,
                 ),
             )
-            # Labels at 60 % along each arrow: f1..f4 share their base, so they fan out.
-            where = arrow.start + 0.6 * (arrow.end - arrow.start)
-            self._put(
-                f"feature/{arrow.index}/label",
-                self.scene.add_label(
-                    f"/features/f{arrow.index + 1}/label",
-                    arrow.label,
-                    position=tuple(float(v) for v in where),
-                    # Beside the arrow, on the side it points to (labels of arrows from one
-                    # landmark fan out instead of piling up).
-                    anchor="center-right" if arrow.end[0] < arrow.start[0] else "center-left",
-                    font_screen_scale=0.7,
-                ),
+            self._label(
+                f"feature/{arrow.index}", f"features/f{arrow.index + 1}", arrow.label, anchor, spot
             )
             self.drawn[f"feature/{arrow.index}"] = np.stack([arrow.start, arrow.end])
 
@@ -397,7 +533,7 @@ class SceneDrawer:
         and (live) the path the robot will follow from its grasper."""
         self.remove("prediction")
         mean = np.asarray(mean, float)
-        self._polyline("prediction/mean", mean, TRAJECTORY_COLOR, 0.5 * self.r)
+        self._polyline("prediction/mean", mean, TRAJECTORY_COLOR, 3.0)
         vertices, faces = band_mesh(mean, cov, max_radius=MAX_BAND_RADIUS)
         self._put(
             "prediction/band",
@@ -451,11 +587,11 @@ class SceneDrawer:
         )
         self.drawn["prediction/endpoint"] = np.asarray(endpoint, float).copy()
         if robot_path is not None:
-            self._polyline("prediction/robot", robot_path, ROBOT_PATH_COLOR, 0.25 * self.r)
+            self._polyline("prediction/robot", robot_path, ROBOT_PATH_COLOR, 1.5)
 
     def demonstrated(self, positions: np.ndarray) -> None:
         """A recorded scene's demonstrated retraction (for comparison)."""
-        self._polyline("demonstrated", positions, (120, 120, 120), 0.35 * self.r)
+        self._polyline("demonstrated", positions, (120, 120, 120), 2.0)
 
     def trajectory_points(self) -> np.ndarray | None:
         """The mean trajectory (T, 3) as sent to the browser (from the scene node itself)."""
@@ -485,7 +621,7 @@ class SceneDrawer:
             ),
         )
         if len(executed) >= 2:
-            self._polyline("motion/path", executed, EXECUTED_COLOR, 0.5 * self.r)
+            self._polyline("motion/path", executed, EXECUTED_COLOR, 3.0)
         if membrane is not None:
             vertices, faces = membrane
             self._put(

@@ -251,6 +251,7 @@ def outcome_from_dict(record: dict[str, Any]):
             forces=array("forces", 3),
             progress=array("progress", None),
             frame=str(record.get("frame", "base")),
+            stop_cause=record.get("stop_cause"),
         )
     except KeyError as exc:
         raise InputError(f"outcome: field {exc} is missing") from None

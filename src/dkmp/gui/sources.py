@@ -246,6 +246,10 @@ class LiveSource:
     def robot_time(self) -> float:
         return float(self.surgery.robot.time())
 
+    def settle(self, seconds: float) -> None:
+        """Simulated time passes with the arm holding (before a retry)."""
+        self.surgery.settle(seconds)
+
     @property
     def force_limit(self) -> float:
         """The executor's force limit (N)."""

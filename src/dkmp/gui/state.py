@@ -31,11 +31,16 @@ LANDMARK_TITLES: dict[str, str] = {
     "next": "Next dissection point",
     "grasp": "Grasping point",
 }
+#: The hints follow the paper's definitions (Sec. II.A): the lowest point of the liver bed is
+#: where the separation began, the reference of the other four.
 LANDMARK_HINTS: dict[str, str] = {
-    "start": "the deepest point of the liver bed, at the gallbladder's neck where dissection began",
-    "left": "where the line still attaching the gallbladder meets its edge, on the left",
-    "right": "where the line still attaching the gallbladder meets its edge, on the right",
-    "next": "the tip of the dissecting instrument, where you will cut next",
+    "start": "the lowest point of the liver bed, where the separation of the gallbladder began "
+    "(on the liver, below the gallbladder's detached part)",
+    "left": "the left-most point of the dissection line, where the gallbladder is still "
+    "attached to the liver bed",
+    "right": "the right-most point of the dissection line, where the gallbladder is still "
+    "attached to the liver bed",
+    "next": "the tip of your dissecting instrument, on the dissection line where you will cut next",
     "grasp": "the centre of the grasper's tip, where it holds the gallbladder",
 }
 #: The markers' labels in the 3-D view (short: five of them share the view with the arrows).
@@ -46,13 +51,15 @@ LANDMARK_LABELS: dict[str, str] = {
     "next": "4 next point",
     "grasp": "5 grasp",
 }
-#: Marker colours (RGB 0..255), one per landmark.
+#: Marker colours (RGB 0..255), one per landmark: none of them the tissue's (red liver,
+#: yellow-green gallbladder) or the tools' (dark instrument, cyan grasper), and each marker
+#: drawn with a dark outline (:meth:`dkmp.gui.drawing.SceneDrawer.landmarks`).
 LANDMARK_COLORS: dict[str, tuple[int, int, int]] = {
-    "start": (255, 200, 0),
-    "left": (30, 120, 255),
-    "right": (220, 40, 220),
-    "next": (255, 60, 40),
-    "grasp": (0, 200, 200),
+    "start": (255, 255, 255),
+    "left": (30, 110, 255),
+    "right": (230, 40, 230),
+    "next": (110, 255, 40),
+    "grasp": (255, 130, 0),
 }
 
 
@@ -132,8 +139,19 @@ class LandmarkSet:
         """Clear every landmark, the history, the times and any proposal (a new scene)."""
         self.first_click: float | None = None
         self.last_click: float | None = None
+        self.ready_at: float | None = None
         self.clicks = 0
+        #: Per landmark, the seconds from the surgeon's previous action (or from the moment
+        #: the scene was ready) to the latest setting of it.
+        self.times: dict[str, float] = {}
+        self.accepted_at: float | None = None
         self.clear()
+
+    def start_timer(self) -> None:
+        """The scene is ready to pick on (cloud shown, model loaded): the selection time runs
+        from now, whatever loading took before.  Without it, from the first click."""
+        if self.ready_at is None:
+            self.ready_at = float(self._clock())
 
     def clear(self) -> None:
         """Clear every landmark, the history and any proposal, but keep the clicks and the
@@ -148,6 +166,7 @@ class LandmarkSet:
         #: Re-picks and moves of proposed landmarks (an undo takes one back).
         self.corrections = 0
         self._as_proposed: set[str] = set()  # pre-filled and not changed since
+        self._carried: set[str] = set()  # carried over from the last retraction, unchanged
 
     # -- a proposal ------------------------------------------------------------------------------
 
@@ -195,6 +214,34 @@ class LandmarkSet:
         self.proposal, self.threshold = entries, threshold
         self.active = self._next_unset()
         return [n for n in LANDMARK_NAMES if n in entries and entries[n].filled]
+
+    def carry_over(self, points: dict[str, np.ndarray]) -> None:
+        """Keep landmarks of the retraction before (a retry on the same scene): they are set
+        and marked carried over; the guided sequence goes on at the first one not given.
+        Like proposed ones they must be looked at: :attr:`needs_acceptance`."""
+        for name, point in points.items():
+            self._points[_check_name(name)] = _check_point(name, point)
+            self._carried.add(name)
+        self.active = self._next_unset()
+
+    @property
+    def carried(self) -> list[str]:
+        """The landmarks carried over from the retraction before and not changed since."""
+        return [n for n in LANDMARK_NAMES if n in self._carried]
+
+    @property
+    def needs_acceptance(self) -> bool:
+        """Whether some landmark was set for the surgeon (proposed, or carried over) and not
+        touched since: a plan on it is armed only after :meth:`accept`."""
+        return bool(self._as_proposed or self._carried)
+
+    def accept(self) -> None:
+        """The surgeon accepts the landmarks as they are (one action, timed)."""
+        now = float(self._clock())
+        self.accepted_at = now
+        self.last_click = now
+        if self.first_click is None:
+            self.first_click = now
 
     @property
     def proposed(self) -> list[str]:
@@ -251,10 +298,13 @@ class LandmarkSet:
 
     @property
     def picking_seconds(self) -> float | None:
-        """Seconds from the first to the latest landmark click (None before a click)."""
-        if self.first_click is None or self.last_click is None:
+        """Seconds from the moment the scene was ready (:meth:`start_timer`; else the first
+        click) to the surgeon's latest landmark action, an acceptance included (None before
+        any)."""
+        if self.last_click is None:
             return None
-        return self.last_click - self.first_click
+        begin = self.ready_at if self.ready_at is not None else self.first_click
+        return self.last_click - begin
 
     @property
     def can_undo(self) -> bool:
@@ -277,10 +327,12 @@ class LandmarkSet:
                 return later[0]
         return missing[0]
 
-    def _touch(self) -> None:
+    def _touch(self, name: str) -> None:
         now = float(self._clock())
+        before = self.last_click if self.last_click is not None else self.ready_at
         if self.first_click is None:
             self.first_click = now
+        self.times[name] = 0.0 if before is None else now - before
         self.last_click = now
         self.clicks += 1
 
@@ -312,8 +364,9 @@ class LandmarkSet:
         if corrected:
             self.corrections += 1
             self._as_proposed.discard(name)
+        self._carried.discard(name)
         self._points[name] = point
-        self._touch()
+        self._touch(name)
         if self.active == name or self.active is None or self._points[self.active] is not None:
             self.active = self._next_unset(after=name)
         return name
@@ -370,6 +423,8 @@ class LandmarkSet:
             "landmarks": {n: (None if p is None else p.tolist()) for n, p in self._points.items()},
             "clicks": self.clicks,
             "picking_seconds": self.picking_seconds,
+            "seconds_per_landmark": dict(self.times),
+            "carried_over": self.carried,
         }
         if self.proposal:
             out["proposal"] = self.proposal_summary()

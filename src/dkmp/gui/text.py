@@ -14,6 +14,8 @@ from dkmp.landmarks import GRASP, LEFT, NEXT, RIGHT
 #: The paper's mean time to select the five landmarks in its GUI, s (Sec. IV.C).
 PAPER_PICKING_SECONDS: dict[str, float] = {"phantom": 44.0, "ex-vivo": 64.0}
 
+#: Where a class of next dissection point lies, in words.
+_WHERE = {"left": "on the left", "right": "on the right", "middle": "in the middle"}
 #: The class of next dissection point each lateral direction of a retraction serves (the
 #: paper's rule: pull to the right for a next point on the left, and vice versa).
 _CLASS_OF_PULL = {"right": "left", "left": "right", "middle": "middle"}
@@ -72,10 +74,58 @@ def direction_text(landmarks: np.ndarray, endpoint: np.ndarray) -> str:
     text = (
         f"Predicted direction: **{where[d['pull']]}** ({d['lateral_mm']:+.0f} mm lateral, "
         f"{d['cranial_mm']:+.0f} mm cranial, {d['ventral_mm']:+.0f} mm ventral): the "
-        f"retraction for a next point on the **{d['serves']}**."
+        f"retraction for a next point **{_WHERE[d['serves']]}**."
     )
     fits = "fits" if d["serves"] == cls else "does **not** fit"
-    return text + f" Your next point lies {100 * s:.0f} % along the line ({cls}): it {fits}."
+    return (
+        text + f" Your next point lies {100 * s:.0f} % along the line ({_WHERE[cls]}): it {fits}."
+    )
+
+
+#: The plausibility checks of :mod:`dkmp.ood` as a surgeon reads them.
+CHECK_WORDS: dict[str, str] = {
+    "left_right_swapped": "the ends of the dissection line look swapped: the left end lies "
+    "where the right end lies in every training scene",
+    "next_off_line": "the next dissection point is not on the dissection line",
+    "grasp_wrong_side": "the grasping point lies beyond the dissection line, on the attached "
+    "side of the gallbladder",
+}
+
+
+def verdict_reasons(verdict) -> list[str]:
+    """Why a scene is outside the training envelope, one plain sentence per reason."""
+    reasons = []
+    if verdict.score > verdict.threshold:
+        reasons.append(
+            f"the scene is unlike the training scenes (its score {verdict.score:.1f} is above "
+            f"the threshold {verdict.threshold:.1f})"
+        )
+    reasons += [CHECK_WORDS.get(name, name.replace("_", " ")) for name in verdict.failed]
+    return reasons
+
+
+def validation_words(message: str) -> str:
+    """A landmark validation error (:func:`dkmp.landmarks.validate_landmarks`) in words."""
+    import re
+
+    from dkmp.gui.state import LANDMARK_TITLES
+
+    text = re.sub(r"^landmarks(\[\d+\])?: ", "", message)
+    m = re.match(r"landmarks 'left' and 'right' are ([\d.]+) mm apart.*at least ([\d.]+) mm", text)
+    if m:
+        return (
+            f"the left and right ends of the dissection line are {float(m[1]):.1f} mm apart "
+            f"(at least {float(m[2]):.0f} mm expected): pick one of them again"
+        )
+    m = re.match(
+        r"landmark '(\w+)' is ([\d.]+) m from the other landmarks; expected at most ([\d.]+)", text
+    )
+    if m and m[1] in LANDMARK_TITLES:
+        return (
+            f"the {LANDMARK_TITLES[m[1]].lower()} is {1e3 * float(m[2]):.0f} mm from the other "
+            f"landmarks (at most {1e3 * float(m[3]):.0f} mm expected): a mis-click? Pick it again"
+        )
+    return text
 
 
 def verdict_text(verdict) -> str:
@@ -86,12 +136,7 @@ def verdict_text(verdict) -> str:
             f"In distribution: score {verdict.score:.2f} within the threshold "
             f"{verdict.threshold:.2f} of the training scenes."
         )
-    relation = "above" if verdict.score > verdict.threshold else "within"
-    failed = f"; failed checks: {', '.join(verdict.failed)}" if verdict.failed else ""
-    return (
-        f"**Out of distribution:** score {verdict.score:.2f} {relation} the threshold "
-        f"{verdict.threshold:.2f}{failed}."
-    )
+    return "**Outside the training envelope:** " + "; ".join(verdict_reasons(verdict)) + "."
 
 
 def picking_time_text(seconds: float | None, scenario: str | None, prefilled: bool = False) -> str:
@@ -131,8 +176,12 @@ def outcome_rows(outcome) -> list[tuple[str, str]]:
         ("peak force", f"{outcome.peak_force_N:.2f} N"),
         ("distance", f"{outcome.distance_m * 1e3:.1f} mm"),
         ("duration", f"{outcome.duration_s:.2f} s robot time ({outcome.wall_seconds:.1f} s wall)"),
-        ("reached the trajectory's end", "yes" if outcome.reached_end else "no"),
+        ("reached the predicted endpoint", "yes" if outcome.reached_end else "no"),
     ]
+    if outcome.stop_cause:
+        from dkmp.execution.trigger import STOP_CAUSES
+
+        rows.insert(1, ("stopped by", STOP_CAUSES.get(outcome.stop_cause, outcome.stop_cause)))
     return rows
 
 

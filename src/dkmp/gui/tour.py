@@ -45,8 +45,6 @@ from dkmp.landmarks import LANDMARK_INDEX, LANDMARK_NAMES
 
 #: Longest wait (s) for any one thing the page does.
 STEP_TIMEOUT = 90.0
-#: Wait (s) for a landmark click to reach the app before it is clicked again.
-RECLICK_AFTER = 15.0
 
 
 def _intended(app: Any) -> dict[str, np.ndarray]:
@@ -74,9 +72,9 @@ def _empty_pixel(page: SurgeonPage) -> tuple[float, float]:
 def _click(page: SurgeonPage, name: str, point: np.ndarray) -> np.ndarray:
     """Click ``point`` for landmark ``name`` and wait until the app has it; returns it.
 
-    A click the app has not had after :data:`RECLICK_AFTER` s, while ``name`` is still the
-    landmark being picked, is made again (notices first closed): once in CI a click never
-    reached the page, and the tour waited out its 90 s."""
+    One click, and a wait on the app's state: a click is never lost, only delayed while the
+    page's main thread is busy (under software WebGL that was a shader compile of up to 23 s,
+    see :mod:`dkmp.gui.drawing`).  A timeout says what the app was doing instead."""
     app = page.app
     before = app.landmarks.get(name)
     page.click_point(point)
@@ -87,19 +85,14 @@ def _click(page: SurgeonPage, name: str, point: np.ndarray) -> np.ndarray:
             return None
         return got
 
-    deadline = time.monotonic() + STEP_TIMEOUT
-    while True:
-        wait = min(RECLICK_AFTER, deadline - time.monotonic())
-        try:
-            return wait_for(landed, max(wait, 0.0), f"landmark {name} to be set")
-        except TimeoutError:
-            if time.monotonic() >= deadline:
-                raise TimeoutError(
-                    f"waited {STEP_TIMEOUT:.0f} s for landmark {name} to be set"
-                ) from None
-            if app.landmarks.active == name:
-                page.dismiss_notices()
-                page.click_point(point)
+    try:
+        return wait_for(landed, STEP_TIMEOUT, f"landmark {name} to be set")
+    except TimeoutError as exc:
+        events = [f"{e['kind']}: {e['message']}" for e in app.log.data["events"][-6:]]
+        raise TimeoutError(
+            f"{exc}: the app is {app.phase.value}, picking {app.landmarks.active!r}, "
+            f"saying {app.message!r}; its last events: {events}"
+        ) from None
 
 
 def _confirm_and_watch(
@@ -138,6 +131,16 @@ def _pick_again(page: SurgeonPage, name: str) -> None:
     five landmarks are set"), and the tour would wait for a landmark that never comes."""
     page.press(REPICK_BUTTON[name])
     wait_for(lambda: page.app.landmarks.active == name, STEP_TIMEOUT, f"{name} to be picked again")
+
+
+def _seconds_to_drawn(page: SurgeonPage, since: float) -> float:
+    """Seconds from ``since`` (``time.perf_counter``, the last landmark's click) until the
+    page shows the prediction's text and has drawn two frames after it (the 3-D drawing)."""
+    _wait_text(page, "Predicted direction")
+    page.page.evaluate(
+        "() => new Promise(r => requestAnimationFrame(() => requestAnimationFrame(r)))"
+    )
+    return time.perf_counter() - since
 
 
 def _wait_text(page: SurgeonPage, text: str) -> None:
@@ -198,7 +201,9 @@ def tour(app: Any, page: SurgeonPage, shots: Path | None = None) -> dict[str, An
         shown, Confirm enabled), ``validation`` (the message), ``pick_error_mm`` (per
         landmark, from the intended point), ``click_error_mm`` (from the true landmark),
         ``trajectory_error_m`` (drawn minus the policy's mean, max abs), ``robot_path_error_m``,
-        ``confirm_enabled``, ``outcome`` (the app's record), ``outcome_on_page``,
+        ``confirm_enabled``, ``click_to_drawn_s`` (the last click to the prediction on the page,
+        drawn) beside ``plan_shown_s`` (the server's part), ``outcome`` (the app's record),
+        ``outcome_on_page``,
         ``logged_outcome``, ``cut``, ``next_step`` and ``seconds`` per stage.
     """
     from playwright.sync_api import expect
@@ -217,7 +222,7 @@ def tour(app: Any, page: SurgeonPage, shots: Path | None = None) -> dict[str, An
         _click(page, name, swapped[name])
     plan = wait_for(lambda: app.phase is Phase.PLANNED and app.plan, STEP_TIMEOUT, "the plan")
     _wait_text(page, "Outside what the model was trained on")
-    time.sleep(0.5)  # give a wrongly armed robot the time to show
+    wait_for(lambda: app.plan_settled, STEP_TIMEOUT, "the plan job to end")  # armed or not
     report["ood"] = {
         "in_distribution": bool(plan.verdict.in_distribution),
         "failed_checks": list(plan.verdict.failed),
@@ -228,18 +233,44 @@ def tour(app: Any, page: SurgeonPage, shots: Path | None = None) -> dict[str, An
     if shots is not None:
         page.screenshot(shots / "gui-ood.png")
     stage("ood")
-    # 3. Pick left again at its place: both ends on one point, then right.
+    # The override: the box alone arms nothing; its dialog names why, and only its own
+    # button arms the robot, for this plan.
+    page.page.get_by_text("Override the warning", exact=True).first.click(force=True)
+    _wait_text(page, "Arm the robot outside the training envelope?")
+    override = {"armed_after_tick": app.armed, "dialog": page.text()}
+    page.press("Arm despite the warning")
+    wait_for(lambda: app.armed, STEP_TIMEOUT, "the robot to be armed despite the warning")
+    _wait_text(page, "Override confirmed")
+    override["armed_after_confirm"] = app.armed
+    override["confirm_enabled"] = confirm_button().is_enabled()
+    report["override"] = override
+    stage("override")
+    # 3. Pick left again at its place: the press alone withdraws the plan and the override,
+    # before any click; the click puts both ends on one point, then right.
+    trigger = app.trigger
+    clicks = app.landmarks.clicks
     _pick_again(page, "left")
+    report["repick"] = {
+        "armed": app.armed,
+        "trigger_cause": trigger.stop_cause,
+        "override_ticked": bool(app.h_override.value),
+        "plan": app.plan is not None,
+        "clicks": app.landmarks.clicks - clicks,
+    }
+    expect(confirm_button()).to_be_disabled(timeout=STEP_TIMEOUT * 1e3)
     _click(page, "left", aim["left"])
     report["validation"] = wait_for(
         lambda: app.validation_error, STEP_TIMEOUT, "the validation message"
     )
     _wait_text(page, "These landmarks are not valid")
     _pick_again(page, "right")
+    clicked = time.perf_counter()
     _click(page, "right", aim["right"])
     plan = wait_for(
         lambda: app.phase is Phase.PLANNED and app.plan, STEP_TIMEOUT, "the in-distribution plan"
     )
+    report["click_to_drawn_s"] = _seconds_to_drawn(page, clicked)
+    report["plan_shown_s"] = app.plan_shown_seconds
     expect(confirm_button()).to_be_enabled(timeout=STEP_TIMEOUT * 1e3)
     stage("picked")
     # 4. Where the clicks landed, and what is drawn.
@@ -258,7 +289,9 @@ def tour(app: Any, page: SurgeonPage, shots: Path | None = None) -> dict[str, An
     report["trajectory_error_m"] = float(np.abs(drawn - reference.mean).max())
     report["robot_path_error_m"] = _robot_path_error(app, reference)
     report["confirm_enabled"] = confirm_button().is_enabled()
-    report["arrows_drawn"] = sorted(k for k in app.drawer.drawn if k.startswith("feature/"))
+    report["arrows_drawn"] = sorted(
+        k for k in app.drawer.drawn if k.startswith("feature/") and k.count("/") == 1
+    )
     if shots is not None:
         page.dismiss_notices()
         page.screenshot(shots / "gui-landmarks.png")
@@ -345,7 +378,11 @@ def prefill_tour(
         _click(page, name, aim[name])
     plan = wait_for(lambda: app.phase is Phase.PLANNED and app.plan, STEP_TIMEOUT, "the plan")
     report["clicks_before_plan"] = marks.clicks
-    expect(confirm_button()).to_be_enabled(timeout=STEP_TIMEOUT * 1e3)
+    wait_for(lambda: app.plan_settled, STEP_TIMEOUT, "the plan job to end")
+    # Pre-filled: shown, but not armed until the surgeon accepts the landmarks.
+    report["armed_before_accept"] = app.armed or app.trigger is not None
+    report["confirm_enabled_before_accept"] = confirm_button().is_enabled()
+    report["accept_shown"] = page.button_enabled("Accept the landmarks")
     report["in_distribution"] = bool(plan.verdict.in_distribution)
     if shots is not None:
         page.dismiss_notices()
@@ -357,9 +394,11 @@ def prefill_tour(
         plan = wait_for(
             lambda: app.phase is Phase.PLANNED and app.plan, STEP_TIMEOUT, "the corrected plan"
         )
-        expect(confirm_button()).to_be_enabled(timeout=STEP_TIMEOUT * 1e3)
         _wait_text(page, f"Corrections: {marks.corrections}")
         stage("corrected")
+    page.press("Accept the landmarks")
+    expect(confirm_button()).to_be_enabled(timeout=STEP_TIMEOUT * 1e3)
+    stage("accepted")
     report["corrections"] = marks.corrections
     report["corrections_on_page"] = f"Corrections: {marks.corrections}" in page.text()
     landmarks = marks.as_array()

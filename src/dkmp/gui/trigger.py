@@ -11,6 +11,9 @@ connection as its dead-man switch.
 
 One trigger serves one plan: once stopped it stays stopped, even when the executor arms it
 afterwards (a plan withdrawn before the executor got to it must never wait for a confirm).
+Every stop names its cause (:data:`dkmp.execution.trigger.STOP_CAUSES`: the Stop button, a
+stop key, the tab closed or reloaded, control passed, the plan withdrawn, the server
+interrupted), and the outcome record carries it.
 """
 
 from __future__ import annotations
@@ -38,7 +41,6 @@ class GuiTrigger(Trigger):
     def __init__(self, owner: int, on_change: Callable[[TriggerState], None] | None = None) -> None:
         super().__init__()
         self.owner = int(owner)
-        self.stop_cause: str | None = None
         self._was_armed = False
         self._on_change = on_change
 
@@ -49,7 +51,7 @@ class GuiTrigger(Trigger):
     def arm(self) -> None:
         """Wait for the confirm — unless this trigger was stopped already (then it stays so)."""
         with self._changed:
-            if self.stop_cause is None:
+            if self._cause is None:
                 self._state = TriggerState.WAITING
                 self._was_armed = True
             self._changed.notify_all()
@@ -83,16 +85,24 @@ class GuiTrigger(Trigger):
             raise InputError(f"confirm: the robot is not armed (trigger {self.state().value})")
         self._set(TriggerState.CONFIRMED)
 
-    def stop(self, cause: str = "the Stop button") -> None:
-        """Stop (any tab may stop: stopping is always safe)."""
-        with self._changed:
-            if self.stop_cause is None:
-                self.stop_cause = cause
-        self._set(TriggerState.STOPPED)
+    def stop(self, cause: str, detail: str = "") -> None:
+        """Stop for ``cause`` (a key of :data:`STOP_CAUSES`; any tab may stop: stopping is
+        always safe).  The first cause is kept, even before the executor arms it."""
+        self._stop(cause, detail)
 
     def client_gone(self, client: int) -> bool:
-        """Tab ``client`` disconnected: stops if it was the owner; True when it stopped."""
+        """Tab ``client`` disconnected: stops if it was the owner; True when it stopped.
+        Recorded as closed; :meth:`reloaded` corrects that when the same tab comes back."""
         if int(client) != self.owner:
             return False
-        self.stop(f"the controlling tab {client} disconnected")
+        self.stop("tab_closed")
         return True
+
+    def reloaded(self) -> bool:
+        """The owner's tab came back after its disconnect (a reload, not a close): the cause
+        becomes ``tab_reloaded``; True when it was ``tab_closed``."""
+        with self._changed:
+            if self._cause != "tab_closed":
+                return False
+            self._cause = "tab_reloaded"
+            return True
