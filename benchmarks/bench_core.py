@@ -33,10 +33,10 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 from _machine import machine_line, median_seconds  # noqa: E402
 
-from dkmp.endpoint import TrainingConfig  # noqa: E402
-from dkmp.policy import DKMPConfig, DKMPPolicy  # noqa: E402
-from dkmp.promp import ProMP  # noqa: E402
-from dkmp.synthetic import toy_dataset  # noqa: E402
+from dkmp.data.synthetic import toy_dataset  # noqa: E402
+from dkmp.model.endpoint import TrainingConfig  # noqa: E402
+from dkmp.model.policy import DKMPConfig, DKMPPolicy  # noqa: E402
+from dkmp.model.promp import ProMP  # noqa: E402
 
 #: The paper's reported CPU time of one prediction (Sec. IV.B), phantom.
 PAPER_PREDICTION_S = 3.4e-3
@@ -290,8 +290,8 @@ def _torch_forward(policy: DKMPPolicy, batch: np.ndarray):
         import torch
     except ImportError:
         return None
-    from dkmp.endpoint_torch import EndpointNet
     from dkmp.landmarks import compute_features
+    from dkmp.model.endpoint_train import EndpointNet
 
     torch.set_num_threads(1)
     module = EndpointNet.from_numpy(policy.net)
@@ -310,7 +310,7 @@ def _network_floor(policy: DKMPPolicy, n: int) -> tuple[float, float, float]:
     prediction runs them (blocks of ``_CHUNK`` rows, written into the first columns of a
     buffer), their rate in GFLOP/s, and the rate of a large sgemm on this core: what no batched
     prediction with this network can go below here."""
-    from dkmp.policy import _CHUNK
+    from dkmp.model.policy import _CHUNK
 
     net = policy._fast_net
     rows = min(n, _CHUNK)
@@ -352,7 +352,7 @@ def _fresh_process_rows(policy: DKMPPolicy, repeats: int = 7) -> list[Row]:
             "            sys.stderr.write('peak_kib=' + line.split()[1] + '\\n')\n"
             "atexit.register(report)\n"
             f"sys.argv = ['dkmp'] + {args!r}\n"
-            "runpy.run_module('dkmp.cli', run_name='__main__')\n"
+            "runpy.run_module('dkmp.cli.main', run_name='__main__')\n"
         )
         walls, peaks = [], []
         for k in range(repeats + 1):
@@ -375,7 +375,7 @@ def _fresh_process_rows(policy: DKMPPolicy, repeats: int = 7) -> list[Row]:
             [
                 sys.executable,
                 "-c",
-                "import sys, dkmp.cli, dkmp.policy; "
+                "import sys, dkmp.cli.main, dkmp.model.policy; "
                 "print(','.join(m for m in ('torch', 'h5py') if m in sys.modules))",
             ],
             capture_output=True,

@@ -23,12 +23,12 @@ import time  # noqa: E402
 import numpy as np  # noqa: E402
 from _machine import machine_line, median_seconds  # noqa: E402
 
-from dkmp.execution.executor import Executor  # noqa: E402
-from dkmp.execution.trigger import AutoTrigger  # noqa: E402
 from dkmp.robot.base import Robot, RobotHealth, WrenchReading  # noqa: E402
-from dkmp.robot.scene_panda import panda_scene  # noqa: E402
+from dkmp.robot.control.executor import Executor  # noqa: E402
+from dkmp.robot.control.trigger import AutoTrigger  # noqa: E402
 from dkmp.scenario import safety_config  # noqa: E402
 from dkmp.sim import _mujoco  # noqa: E402
+from dkmp.sim.panda_scene import panda_scene  # noqa: E402
 from dkmp.sim.scene import SceneSpec  # noqa: E402
 
 mujoco = _mujoco.load()

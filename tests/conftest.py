@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 import torch
 
-from dkmp.endpoint import TrainingConfig
-from dkmp.policy import DKMPConfig, DKMPPolicy
+from dkmp.data.synthetic import toy_dataset
+from dkmp.model.endpoint import TrainingConfig
+from dkmp.model.policy import DKMPConfig, DKMPPolicy
 from dkmp.sim._mujoco import set_gl_default
-from dkmp.synthetic import toy_dataset
 
 # A headless GL backend before any test's importorskip("mujoco") imports MuJoCo (which reads
 # MUJOCO_GL once, at import): the suite must not depend on the caller having set it.

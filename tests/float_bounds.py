@@ -185,7 +185,7 @@ def _network_block(
 
 
 def plain_layers(net) -> list[Layer]:
-    """:class:`dkmp.endpoint.NumpyEndpointNet` (and torch's module with its weights): the
+    """:class:`dkmp.model.endpoint.NumpyEndpointNet` (and torch's module with its weights): the
     float32 weights are the exact ones."""
     return [
         Layer(w, b, w.astype(np.float64), b.astype(np.float64))
@@ -218,7 +218,7 @@ def plain_bound(policy, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def folded_bound(policy, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The same function as :func:`plain_bound`, evaluated as the prediction path does (the
     standardizers folded into the first and last layers, the biases as weights of a constant
-    unit: ``dkmp.policy._FoldedNetwork``); the bound holds for its batch and one-scene paths
+    unit: ``dkmp.model.policy._FoldedNetwork``); the bound holds for its batch and one-scene paths
     alike."""
     fast = policy._fast_net
     net = policy.net

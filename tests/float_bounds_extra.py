@@ -16,7 +16,7 @@ import float_bounds as fb
 import numpy as np
 from float_bounds import U32, U64, gamma
 
-# -- conditioning (dkmp.promp) --------------------------------------------------------------
+# -- conditioning (dkmp.model.promp) --------------------------------------------------------------
 
 
 def conditioner_mean_slack(cond, values: np.ndarray, phases: np.ndarray) -> np.ndarray:
@@ -37,7 +37,8 @@ def conditioner_weight_slack(cond, values: np.ndarray) -> np.ndarray:
     return 2 * gamma(cond.promp.n_weights + cond.h.shape[0] + 2, U64) * terms
 
 
-# -- the scene envelope (dkmp.ood) and the calibrated spread (dkmp.uncertainty) -------------
+# -- the scene envelope (dkmp.model.ood) and the calibrated spread (dkmp.model.uncertainty)
+# -------------
 
 
 def judge_score_tolerance(envelope, x: np.ndarray) -> np.ndarray:
@@ -66,7 +67,7 @@ def spread_tolerance(policy, scores: np.ndarray, score_error: np.ndarray):
     return radius_tol, cal.gaussian_std_of_radius(radius_tol) * (1 + 2 * U64) + 6 * U64 * std
 
 
-# -- the float64 evaluation of the plain network (dkmp.attribution) -------------------------
+# -- the float64 evaluation of the plain network (dkmp.model.attribution) -------------------------
 
 
 @dataclass(frozen=True)
@@ -109,7 +110,7 @@ def _network_bound64(
 
 
 def float64_plain_bound(policy, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``ŷ⁻¹(net(x̂))`` of features (N, 21) as :mod:`dkmp.attribution` evaluates it (float64,
+    """``ŷ⁻¹(net(x̂))`` of features (N, 21) as :mod:`dkmp.model.attribution` evaluates it (float64,
     ``x̂ = (x − m) · fl(1/s)``): the reference (m) and the bound (m) on its distance to the
     exact value."""
     x64 = policy.x_scaler.transform(x)
@@ -126,7 +127,7 @@ def float64_plain_bound(policy, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return ref, bound * std + 2 * U64 * (np.abs(ref) + std * bound)
 
 
-# -- exact integrated gradients (dkmp.attribution) ------------------------------------------
+# -- exact integrated gradients (dkmp.model.attribution) ------------------------------------------
 
 
 @dataclass(frozen=True)
@@ -137,7 +138,7 @@ class IGBounds:
     Attributes
     ----------
     jacobian : ndarray
-        :func:`dkmp.attribution.integrated_gradients`' products and sums of the pieces'
+        :func:`dkmp.model.attribution.integrated_gradients`' products and sums of the pieces'
         Jacobians, given the switch points (the same for any block size): two evaluations with
         other BLAS shapes (blocks of ``_PIECES_AT_ONCE``) differ by at most twice this.
     switches : ndarray
@@ -244,11 +245,11 @@ def _with_unsure(w, wa, b, fw, x_error: np.ndarray, zmax) -> list:
 
 
 def ig_bounds(net, x_scaler, y_scaler, x: np.ndarray, baseline: np.ndarray) -> IGBounds:
-    """:class:`IGBounds` of :func:`dkmp.attribution.integrated_gradients` for features ``x``
+    """:class:`IGBounds` of :func:`dkmp.model.attribution.integrated_gradients` for features ``x``
     (21,) from ``baseline`` (21,), from the pieces the path takes (its own switch points and
     patterns), the network's weights and first-order bounds on the rounding of the switching
     units' pre-activations (:func:`_unit_errors`)."""
-    from dkmp.attribution import _switch_points
+    from dkmp.model.attribution import _switch_points
 
     w = [a.astype(np.float64) for a in net.weights_t]
     b = [a.astype(np.float64) for a in net.biases]
@@ -407,7 +408,7 @@ def ig_bounds(net, x_scaler, y_scaler, x: np.ndarray, baseline: np.ndarray) -> I
     return IGBounds(jacobian, switches, walk, completeness, n_p)
 
 
-# -- EM (dkmp.promp) -----------------------------------------------------------------------
+# -- EM (dkmp.model.promp) -----------------------------------------------------------------------
 
 
 def em_drift(fit, phases: list[np.ndarray] | None = None, steps: int | None = None) -> float:
@@ -415,7 +416,7 @@ def em_drift(fit, phases: list[np.ndarray] | None = None, steps: int | None = No
     of ``steps`` EM steps (default ``fit.n_iter_``) of the same data, with other rounding:
     ``2 · steps · γ_K · (κ(ΦᵀΦ) + κ(Σ_w))``.
 
-    Each step of either path (:func:`dkmp.promp._em_grouped` solves with the Gram matrices and
+    Each step of either path (:func:`dkmp.model.promp._em_grouped` solves with the Gram matrices and
     inverts the weight covariance; ``_WhitenedEM`` multiplies by the Gram's Cholesky factor
     and its inverse) perturbs the iterate by at most ``γ_K κ`` of its size, ``κ`` the
     condition number of the matrices it inverts.  An estimate, not a bound: it assumes that

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from float_bounds import U64, assert_within, endpoint_bound
 
-from dkmp.attribution import integrated_gradients
 from dkmp.landmarks import FEATURE_NAMES, compute_features
+from dkmp.model.attribution import integrated_gradients
 
 
 @pytest.fixture(scope="module")
@@ -59,7 +59,7 @@ def test_contributions_add_up_to_the_change_from_the_baseline(trained_policy, sc
 
 
 def test_the_sentence_names_what_each_feature_moved_in_millimetres():
-    from dkmp.attribution import Attribution
+    from dkmp.model.attribution import Attribution
 
     per_input = np.zeros((7, 3, 3))
     per_input[5, 0, 0] = 0.014  # f6 pulls 14 mm to the right
@@ -152,9 +152,9 @@ def test_equals_walking_the_path_piece_by_piece(trained_policy, scenes):
 
 
 def test_the_path_is_cut_after_max_segments(trained_policy, scenes, monkeypatch):
-    import dkmp.attribution
+    import dkmp.model.attribution
 
-    monkeypatch.setattr(dkmp.attribution, "MAX_SEGMENTS", 5)
+    monkeypatch.setattr(dkmp.model.attribution, "MAX_SEGMENTS", 5)
     a = trained_policy.explain(scenes[0])
     # Not rounding: the pieces left out are missing from the sum (the full path's
     # completeness holds to some 1e-13 m, test_contributions_add_up...).
@@ -166,10 +166,10 @@ def test_pieces_through_the_backward_pass_in_blocks_give_the_same(
 ):
     """The pieces go back through the network in blocks (bounded memory): a block size that
     splits the path many times gives the same attribution."""
-    import dkmp.attribution
+    import dkmp.model.attribution
 
     whole = trained_policy.explain(scenes[1])
-    monkeypatch.setattr(dkmp.attribution, "_PIECES_AT_ONCE", 7)
+    monkeypatch.setattr(dkmp.model.attribution, "_PIECES_AT_ONCE", 7)
     blocks = trained_policy.explain(scenes[1])
     assert whole.n_segments > 3 * 7  # several blocks
     # The same switch points; the products and sums in other BLAS shapes and another order.

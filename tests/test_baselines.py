@@ -18,7 +18,9 @@ import torch
 from float_bounds import U64, assert_within
 from float_bounds_extra import float32_image_average
 
-from dkmp.baselines import (
+from dkmp.data import CLASSES, Demonstration
+from dkmp.errors import InputError, ModelFileError, OutputExistsError
+from dkmp.experiments.baselines import (
     BASELINES,
     DeepMP,
     DeepMPConfig,
@@ -27,13 +29,11 @@ from dkmp.baselines import (
     RidgeBaseline,
     RidgeConfig,
 )
-from dkmp.baselines.deepmp import ConvAutoencoder, DeepMPHead, preprocess_images
-from dkmp.data import CLASSES, Demonstration
-from dkmp.errors import InputError, ModelFileError, OutputExistsError
-from dkmp.evaluation import demonstrated_trajectories
-from dkmp.persist import DESCRIPTION_FILE as MODEL_JSON
-from dkmp.persist import WEIGHTS_FILE
-from dkmp.promp import resample
+from dkmp.experiments.baselines.deepmp import ConvAutoencoder, DeepMPHead, preprocess_images
+from dkmp.model.metrics import demonstrated_trajectories
+from dkmp.model.persist import DESCRIPTION_FILE as MODEL_JSON
+from dkmp.model.persist import WEIGHTS_FILE
+from dkmp.model.promp import resample
 
 torch.set_num_threads(1)
 

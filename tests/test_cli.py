@@ -3,9 +3,9 @@ import json
 import numpy as np
 import pytest
 
-from dkmp.cli import COMMAND_MODULES, build_parser, chosen_command, main
+from dkmp.cli.main import COMMAND_MODULES, build_parser, chosen_command, main
 from dkmp.data import write_dataset
-from dkmp.synthetic import toy_dataset
+from dkmp.data.synthetic import toy_dataset
 
 
 @pytest.fixture(scope="module")

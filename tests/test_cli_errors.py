@@ -1,7 +1,7 @@
 """Every entry point on bad input: exit status, one short line on stderr naming the option or
 the file, no traceback, no input changed and nothing left behind (issue #8).
 
-Each case runs ``dkmp.cli.main`` in-process on a fresh copy of a small world (a toy dataset, a
+Each case runs ``dkmp.cli.main.main`` in-process on a fresh copy of a small world (a toy dataset, a
 trained model, landmark files good and bad, a directory dkmp did not write) and compares the
 whole tree, file by file, before and after.
 """
@@ -20,9 +20,10 @@ import pytest
 from safetensors import SafetensorError
 
 from dkmp import _io
-from dkmp.cli import SEED_MAX, main
+from dkmp.cli.args import SEED_MAX
+from dkmp.cli.main import main
 from dkmp.data import write_dataset
-from dkmp.synthetic import toy_dataset
+from dkmp.data.synthetic import toy_dataset
 
 LANDMARKS = {
     "start": [0, 0, 0],
@@ -294,7 +295,7 @@ def test_reproduce(c, world, capsys):
 
 @pytest.mark.parametrize("c", SIMULATE, ids=str)
 def test_simulate_generic_options(c, world, capsys):
-    pytest.importorskip("dkmp.sim.command")
+    pytest.importorskip("dkmp.cli.simulate")
     check(c, world, capsys)
 
 
@@ -347,12 +348,12 @@ FAST = ["--epochs", "2", "--quiet", "--threads", "1"]
 )
 def test_full_disk_is_one_line_and_leaves_nothing(argv, where, inject, world, capsys, monkeypatch):
     if inject == "safetensors":
-        monkeypatch.setattr("dkmp.persist.save_file", _safetensors_full_disk)
+        monkeypatch.setattr("dkmp.model.persist.save_file", _safetensors_full_disk)
     else:
         monkeypatch.setattr(_io, "_write_bytes", _full_disk)
     if argv[0] == "reproduce":  # its report is written with Path.write_text
         monkeypatch.setattr(Path, "write_text", lambda self, *a, **k: _full_disk(self, None))
-        monkeypatch.setattr("dkmp.persist.save_file", _safetensors_full_disk)
+        monkeypatch.setattr("dkmp.model.persist.save_file", _safetensors_full_disk)
     before = snapshot(world)
     code, _, err = run([a.replace("{w}", str(world)) for a in argv], capsys)
     assert code == 1
@@ -367,7 +368,7 @@ def test_evaluate_writes_its_metrics_and_figure_together(world, capsys, monkeypa
     def broken_figure(*args, **kwargs):
         raise RuntimeError("matplotlib failed")
 
-    monkeypatch.setattr("dkmp.evaluation.plot_top_view", broken_figure)
+    monkeypatch.setattr("dkmp.experiments.plots.plot_top_view", broken_figure)
     before = snapshot(world)
     code, _, err = run(
         ["evaluate", "--model", str(world / "model"), "--data", str(world / "d" / "data.h5")],
@@ -378,7 +379,7 @@ def test_evaluate_writes_its_metrics_and_figure_together(world, capsys, monkeypa
 
 
 def test_debug_shows_the_traceback(world, capsys, monkeypatch):
-    monkeypatch.setattr("dkmp.evaluation.plot_top_view", lambda *a, **k: 1 / 0)
+    monkeypatch.setattr("dkmp.experiments.plots.plot_top_view", lambda *a, **k: 1 / 0)
     argv = ["evaluate", "--model", str(world / "model"), "--data", str(world / "d" / "data.h5")]
     for where in (["--debug", *argv], [*argv, "--debug"]):
         code, _, err = run(where, capsys)

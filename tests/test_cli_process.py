@@ -13,11 +13,11 @@ from pathlib import Path
 
 import pytest
 
-from dkmp.cli import main
+from dkmp.cli.main import main
 from dkmp.data import write_dataset
-from dkmp.endpoint import TrainingConfig
-from dkmp.policy import DKMPConfig, DKMPPolicy
-from dkmp.synthetic import toy_dataset
+from dkmp.data.synthetic import toy_dataset
+from dkmp.model.endpoint import TrainingConfig
+from dkmp.model.policy import DKMPConfig, DKMPPolicy
 
 SRC = str(Path(__file__).resolve().parents[1] / "src")
 LANDMARKS = {
@@ -29,7 +29,7 @@ LANDMARKS = {
 }
 SLOW = ["--epochs", "1000000", "--quiet", "--threads", "1"]
 #: What the ``dkmp`` console script runs (``[project.scripts]``), from the source tree.
-CONSOLE_SCRIPT = "import sys; from dkmp_entry import main; sys.exit(main())"
+CONSOLE_SCRIPT = "import sys; from dkmp.cli import main; sys.exit(main())"
 
 
 def dkmp(*argv: str, python: tuple[str, ...] = (), **kwargs) -> subprocess.Popen:
@@ -109,8 +109,8 @@ def wait_for(condition, proc: subprocess.Popen, timeout: float = 60) -> None:
 
 def test_ctrl_c_during_the_imports_exits_130_with_one_line(tmp_path):
     # -X importtime: a line on stderr as each module's import ends.  dkmp.errors is the first
-    # module of the `dkmp` package, imported after dkmp_entry put its handler in place; the
-    # signal then lands in the imports that follow (numpy, and all of dkmp.cli's), where
+    # module of the `dkmp` package, imported after dkmp.cli put its handler in place; the
+    # signal then lands in the imports that follow (numpy, and all of dkmp.cli.main's), where
     # Python's own handler gave a traceback and the interpreter's end by SIGINT.
     out = tmp_path / "out"
     importtime = ("-X", "importtime")
@@ -133,7 +133,7 @@ def test_main_called_from_python_returns_130_and_leaves_sigint_alone(monkeypatch
     def interrupted(args):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr("dkmp.cli.cmd_demo", interrupted)
+    monkeypatch.setattr("dkmp.cli.demo.cmd_demo", interrupted)
     handler = signal.getsignal(signal.SIGINT)
     assert main(["demo", "--out", str(tmp_path / "out")]) == 130
     assert capsys.readouterr().err == "dkmp demo: interrupted\n"
@@ -157,9 +157,9 @@ SWALLOWED = """\
 import sys
 import time
 
-import dkmp_entry
+from dkmp import _interrupt
 
-dkmp_entry.install()
+_interrupt.install()
 try:
     {run}
     print("survived")
@@ -168,7 +168,7 @@ try:
         time.sleep(0.001)
     print("not interrupted")
 except KeyboardInterrupt:
-    sys.exit(dkmp_entry.interrupted("test"))
+    sys.exit(_interrupt.interrupted("test"))
 """
 
 

@@ -12,8 +12,8 @@ from dkmp.data import (
     read_dataset,
     write_dataset,
 )
+from dkmp.data.synthetic import toy_dataset
 from dkmp.errors import DatasetError, DemonstrationIndexError, InputError, OutputExistsError
-from dkmp.synthetic import toy_dataset
 
 
 def test_roundtrip_is_exact(tmp_path):

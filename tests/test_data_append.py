@@ -15,8 +15,8 @@ import pytest
 
 from dkmp.data import read_dataset, write_dataset
 from dkmp.data.append import DatasetAppender
+from dkmp.data.synthetic import toy_dataset
 from dkmp.errors import DatasetError
-from dkmp.synthetic import toy_dataset
 
 
 @pytest.fixture(scope="module")
@@ -110,7 +110,7 @@ RECORDER = textwrap.dedent(
     """
     import sys, time
     from dkmp.data.append import DatasetAppender
-    from dkmp.synthetic import toy_dataset
+    from dkmp.data.synthetic import toy_dataset
 
     demos = toy_dataset("phantom", 24, seed=5).demos
     out = DatasetAppender(sys.argv[1])

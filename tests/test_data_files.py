@@ -16,10 +16,10 @@ import numpy as np
 import pytest
 
 import dkmp.data.hdf5 as hdf5
-from dkmp.cli import main as cli_main
+from dkmp.cli.main import main as cli_main
 from dkmp.data import read_dataset, write_dataset
+from dkmp.data.synthetic import toy_dataset
 from dkmp.errors import DatasetError
-from dkmp.synthetic import toy_dataset
 
 HUGE = 10**10  # samples declared by the gzip bomb (80 GB of float64 if it were read)
 

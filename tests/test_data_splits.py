@@ -10,6 +10,7 @@ import hashlib
 import numpy as np
 import pytest
 
+from dkmp.cli.data import register
 from dkmp.data import (
     CLASSES,
     PAPER_SPLIT_FRACTIONS,
@@ -22,9 +23,8 @@ from dkmp.data import (
     write_dataset,
 )
 from dkmp.data.splits import METHOD_GIVEN, METHOD_STRATIFIED
-from dkmp.data_command import register
+from dkmp.data.synthetic import toy_dataset
 from dkmp.errors import DatasetError, InputError, OutputExistsError
-from dkmp.synthetic import toy_dataset
 
 SPLIT_NAMES = ("train", "val", "test")
 

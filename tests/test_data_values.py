@@ -16,9 +16,9 @@ from dkmp.data import (
     write_dataset,
 )
 from dkmp.data.record import check_outliers, validated_arrays
+from dkmp.data.synthetic import toy_dataset
 from dkmp.errors import DatasetError, InputError
 from dkmp.landmarks import LandmarkLimits
-from dkmp.synthetic import toy_dataset
 
 
 @pytest.fixture()

@@ -10,7 +10,7 @@ import pytest
 
 import dkmp.data.hdf5 as hdf5
 from dkmp.data import read_dataset, write_dataset
-from dkmp.synthetic import toy_dataset
+from dkmp.data.synthetic import toy_dataset
 
 
 class _FullDisk(io.FileIO):

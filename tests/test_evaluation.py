@@ -1,19 +1,16 @@
 import numpy as np
 import pytest
 
+from dkmp.data.synthetic import toy_dataset
 from dkmp.errors import InputError, OutputExistsError
-from dkmp.evaluation import (
+from dkmp.experiments.plots import TableRow, csv_table, markdown_table, plot_top_view
+from dkmp.model.metrics import (
     DirectionRule,
     Metrics,
-    TableRow,
-    csv_table,
     endpoint_errors,
     evaluate_trajectories,
-    markdown_table,
-    plot_top_view,
     trajectory_errors,
 )
-from dkmp.synthetic import toy_dataset
 
 
 def test_eq3_eq4_numbers():
@@ -51,7 +48,7 @@ def test_direction_rule():
 
 def test_evaluate_perfect_prediction_and_tables(tmp_path):
     ds = toy_dataset("phantom", 9, seed=0)
-    from dkmp.evaluation import demonstrated_trajectories
+    from dkmp.model.metrics import demonstrated_trajectories
 
     pred = demonstrated_trajectories(ds.demos, 50)
     m = evaluate_trajectories(pred, ds.demos)
@@ -69,7 +66,7 @@ def test_evaluate_perfect_prediction_and_tables(tmp_path):
 
 
 def test_plot_attribution_writes_a_png_and_names_a_bad_input(tmp_path):
-    from dkmp.evaluation import plot_attribution
+    from dkmp.experiments.plots import plot_attribution
     from dkmp.landmarks import FEATURE_NAMES
 
     contributions = np.arange(21, dtype=float).reshape(7, 3) * 1e-3

@@ -27,7 +27,7 @@ from dkmp._io import (
     write_text,
 )
 from dkmp.errors import OutputExistsError, OutputRefusedError, OutputWriteError
-from dkmp.persist import save_model_dir
+from dkmp.model.persist import save_model_dir
 
 FULL = os.strerror(errno.ENOSPC)
 
@@ -91,7 +91,7 @@ def test_full_disk_in_safetensors_is_one_line_naming_the_model(tmp_path, monkeyp
             'space left on device" })'
         )
 
-    monkeypatch.setattr("dkmp.persist.save_file", full)
+    monkeypatch.setattr("dkmp.model.persist.save_file", full)
     model = tmp_path / "model"
     with pytest.raises(OutputWriteError) as info:
         save_model_dir(model, "k", 1, {}, {"w": np.zeros(3)})

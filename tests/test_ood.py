@@ -11,8 +11,8 @@ import pytest
 
 from dkmp.errors import DkmpError, ModelFileError
 from dkmp.landmarks import GRASP, LEFT, NEXT, RIGHT, compute_features
-from dkmp.ood import CHECK_NAMES, EnvelopeConfig, SceneEnvelope
-from dkmp.policy import DKMPPolicy
+from dkmp.model.ood import CHECK_NAMES, EnvelopeConfig, SceneEnvelope
+from dkmp.model.policy import DKMPPolicy
 
 
 @pytest.fixture(scope="module")
@@ -269,7 +269,7 @@ def test_non_finite_parameters_are_refused_on_load_and_after_training(
 def test_model_config_of_the_wrong_type_is_one_clear_error(trained_policy, tmp_path, edit, message):
     """A hand-edited (or hostile) model.json: a named error, never a traceback or a huge
     allocation.  The checksum is recomputed here so that the type checks are what fails."""
-    from dkmp.persist import _description_sha256
+    from dkmp.model.persist import _description_sha256
 
     trained_policy.save(tmp_path / "m")
     path = tmp_path / "m" / "model.json"

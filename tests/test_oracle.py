@@ -4,9 +4,9 @@ whose endpoint is a known function of those parameters."""
 import numpy as np
 import pytest
 
-from dkmp.baselines.oracle import ORACLE_PARAMETERS, OracleBaseline
 from dkmp.data import CLASSES, Demonstration
-from dkmp.methods import make_method
+from dkmp.experiments.baselines.oracle import ORACLE_PARAMETERS, OracleBaseline
+from dkmp.experiments.methods import make_method
 
 
 def scene(rng, stiff_name=None):

@@ -7,10 +7,10 @@ import pytest
 import torch
 
 from dkmp.errors import InputError, ModelFileError
-from dkmp.evaluation import evaluate_trajectories
 from dkmp.landmarks import GRASP, LEFT, RIGHT, Landmarks, compute_features
-from dkmp.policy import DKMPPolicy
-from dkmp.uncertainty import chi3_quantile
+from dkmp.model.metrics import evaluate_trajectories
+from dkmp.model.policy import DKMPPolicy
+from dkmp.model.uncertainty import chi3_quantile
 
 
 def test_network_architecture(trained_policy):
@@ -182,7 +182,7 @@ def test_world_frame_is_available(toy_phantom, fast_config, landmarks):
 
 
 def test_adapt_fine_tunes_a_copy_towards_the_new_tissue(trained_policy, toy_phantom, fast_config):
-    from dkmp.synthetic import toy_dataset
+    from dkmp.data.synthetic import toy_dataset
 
     ex = toy_dataset("ex-vivo", 60, seed=5)
     train, val, test = ex.subset("train")[:10], ex.subset("val"), ex.subset("test")

@@ -10,7 +10,7 @@ import sys
 import float_bounds as fb
 import numpy as np
 
-from dkmp.cli import default_threads
+from dkmp.cli.args import default_threads
 from dkmp.landmarks import GRASP, LANDMARK_NAMES
 
 #: Run in a fresh interpreter where importing torch or h5py fails, as on a PC without them.
@@ -32,7 +32,8 @@ def test_prediction_modules_import_neither_torch_nor_h5py():
         [
             sys.executable,
             "-c",
-            "import sys, dkmp.cli, dkmp.policy, dkmp.promp, dkmp.endpoint, dkmp.landmarks; "
+            "import sys, dkmp.cli.main, dkmp.model.policy, dkmp.model.promp, dkmp.model.endpoint, "
+            "dkmp.landmarks; "
             "heavy = ('torch', 'h5py', 'scipy', 'matplotlib'); "
             "print(sorted(m for m in heavy if m in sys.modules))",
         ],
@@ -50,7 +51,7 @@ def test_dkmp_predict_runs_without_torch_and_h5py(trained_policy, tmp_path, land
     lm.write_text(json.dumps({n: p.tolist() for n, p in zip(LANDMARK_NAMES, landmarks)}))
     out = tmp_path / "pred.json"
     proc = _run(
-        "from dkmp.cli import main\n"
+        "from dkmp.cli.main import main\n"
         f"raise SystemExit(main(['predict', '--model', {str(model)!r}, '--landmarks', "
         f"{str(lm)!r}, '--out', {str(out)!r}]))\n"
     )
@@ -79,12 +80,12 @@ _NOT_FOR_PREDICT = (
     "viser",
     "rosbags",
     "dkmp.data",
-    "dkmp.methods",
+    "dkmp.experiments.methods",
     "dkmp.sim",
-    "dkmp.importers",
-    "dkmp.data_command",
-    "dkmp.study_command",
-    "dkmp.execution",
+    "dkmp.data.importers",
+    "dkmp.cli.data",
+    "dkmp.cli.study",
+    "dkmp.assist",
     "dkmp.gui",
 )
 
@@ -96,7 +97,7 @@ def test_dkmp_predict_imports_only_what_it_needs(trained_policy, tmp_path, landm
     lm.write_text(json.dumps({n: p.tolist() for n, p in zip(LANDMARK_NAMES, landmarks)}))
     proc = _run(
         "import contextlib, io, sys\n"
-        "from dkmp.cli import main\n"
+        "from dkmp.cli.main import main\n"
         "with contextlib.redirect_stdout(io.StringIO()):\n"
         f"    code = main(['predict', '--model', {str(model)!r}, '--landmarks', {str(lm)!r}])\n"
         f"print(code, sorted(m for m in {_NOT_FOR_PREDICT!r} if m in sys.modules))\n",
@@ -107,8 +108,8 @@ def test_dkmp_predict_imports_only_what_it_needs(trained_policy, tmp_path, landm
 
 def test_training_without_torch_says_what_to_install(toy_phantom):
     proc = _run(
-        "from dkmp.policy import DKMPPolicy\n"
-        "from dkmp.synthetic import toy_dataset\n"
+        "from dkmp.model.policy import DKMPPolicy\n"
+        "from dkmp.data.synthetic import toy_dataset\n"
         "ds = toy_dataset('phantom', 30, seed=0)\n"
         "try:\n"
         "    DKMPPolicy().fit(ds.subset('train'), ds.subset('val'))\n"

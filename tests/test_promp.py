@@ -6,7 +6,7 @@ import pytest
 from float_bounds import U64, assert_within, gamma
 
 from dkmp.errors import ConvergenceWarning, InputError
-from dkmp.promp import NormalizedGaussianBasis, ProMP, phase_from_time, resample
+from dkmp.model.promp import NormalizedGaussianBasis, ProMP, phase_from_time, resample
 
 #: Fits stopped on purpose at max_iter warn that they did not converge.
 fixed_iterations = pytest.mark.filterwarnings("ignore::dkmp.errors.ConvergenceWarning")
@@ -269,7 +269,7 @@ def test_em_objective_equals_brute_force_log_posterior(which):
 
 def test_save_load_promp_without_pickle(tmp_path):
     from dkmp.errors import ModelFileError
-    from dkmp.persist import load_promp, save_promp
+    from dkmp.model.persist import load_promp, save_promp
 
     rng = np.random.default_rng(7)
     *_, trajs, times = _sampled_demos(rng, n_demos=20)
@@ -403,7 +403,7 @@ def _one_sampling_demos(rng, n_demos, t_len=60, n_dims=3):
 def test_whitened_em_equals_grouped_em(monkeypatch, n_demos, n_dims, max_iter):
     """One sampling takes the whitened EM path; without acceleration its iterates are those of
     the general, grouped path (forced here by refusing the whitening) to rounding."""
-    import dkmp.promp as promp_module
+    import dkmp.model.promp as promp_module
 
     rng = np.random.default_rng(20 + n_demos)
     trajs, times = _one_sampling_demos(rng, n_demos, n_dims=n_dims)
@@ -436,7 +436,7 @@ def test_whitened_em_equals_grouped_em(monkeypatch, n_demos, n_dims, max_iter):
 def test_whitening_refuses_singular_or_ill_conditioned_gram():
     """Fewer samples than basis functions give a singular Gram matrix: the fit takes the
     grouped path, which needs no inverse of it, and still fits."""
-    from dkmp.promp import _whitening
+    from dkmp.model.promp import _whitening
 
     basis = NormalizedGaussianBasis(10)
     assert _whitening(basis(np.linspace(0, 1, 100)).T @ basis(np.linspace(0, 1, 100))) is not None
@@ -510,7 +510,7 @@ def _toy_evaluate(target: np.ndarray, rate: float, valid=lambda x: True):
 
 
 def test_squarem_extrapolates_a_slow_fixed_point_iteration():
-    from dkmp.promp import _plain_em, _squarem
+    from dkmp.model.promp import _plain_em, _squarem
 
     target = np.array([1.0, -2.0])
     evaluate, calls = _toy_evaluate(target, 0.95)
@@ -528,7 +528,7 @@ def test_squarem_falls_back_to_em_where_extrapolation_leaves_the_valid_region():
     """An extrapolated point outside the parameters' domain (a covariance that is not
     positive definite, a negative noise) is rejected, not raised: the cycle keeps plain EM.
     Here the first three extrapolations are declared invalid."""
-    from dkmp.promp import _squarem
+    from dkmp.model.promp import _squarem
 
     target, rate = np.array([1.0, -2.0]), 0.95
     produced = [np.zeros(2)]  # the start and every F(x): the points plain EM visits
@@ -552,7 +552,7 @@ def test_squarem_falls_back_to_em_where_extrapolation_leaves_the_valid_region():
 
 @pytest.mark.parametrize("max_iter", [1, 2, 3, 4, 7])
 def test_squarem_spends_exactly_max_iter_steps_when_not_converging(max_iter):
-    from dkmp.promp import _squarem
+    from dkmp.model.promp import _squarem
 
     evaluate, calls = _toy_evaluate(np.array([5.0, 1.0]), 0.999)
     _, objective, converged, steps, _ = _squarem(evaluate, (np.zeros(2),), 1.0, max_iter, 0.0)

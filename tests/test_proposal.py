@@ -1,7 +1,9 @@
-"""The landmark proposer (dkmp.proposal) on simulated scenes of both scenarios, its interface,
+"""The landmark proposer (dkmp.perception.proposal) on simulated scenes of both scenarios, its
+interface,
 and the scene .npz of ``dkmp predict --propose --cloud``.
 
-The error bounds are stated here and come from ``python -m dkmp.proposal_eval`` on the full
+The error bounds are stated here and come from ``python -m dkmp.experiments.proposal_eval`` on the
+full
 simulated datasets (252 phantom and 270 ex vivo scenes; docs/proposal.md): a confident proposal
 lies within the larger of the two scenarios' 95th percentiles of confident proposals, rounded up;
 the median over a few scenes within about twice the measured median of all proposals.
@@ -17,7 +19,7 @@ import pytest
 
 from dkmp.errors import InputError, OutputExistsError
 from dkmp.landmarks import LANDMARK_NAMES
-from dkmp.proposal import (
+from dkmp.perception.proposal import (
     DEFAULT_CONFIDENCE_THRESHOLD,
     GeometricProposer,
     LandmarkProposal,
@@ -65,7 +67,7 @@ def scenes() -> dict[str, list[Scene]]:
     (about 4 s each scenario)."""
     pytest.importorskip("mujoco")
     import dkmp.sim  # noqa: F401  (headless MuJoCo first)
-    from dkmp.proposal_eval import camera_from_metadata
+    from dkmp.experiments.proposal_eval import camera_from_metadata
     from dkmp.sim.generate import generate_dataset
 
     out = {}
@@ -336,7 +338,7 @@ def test_a_bad_segmenter_is_refused():
 
 
 def test_a_custom_proposer_plugs_in(scenes):
-    from dkmp.proposal_eval import corrections, proposal_errors, run_proposer
+    from dkmp.experiments.proposal_eval import corrections, proposal_errors, run_proposer
 
     demos = [s.demo for s in scenes["phantom"]]
     exact = _FixedProposer(demos[0].landmarks_exact, 0.8)

@@ -9,9 +9,10 @@ import json
 import numpy as np
 import pytest
 
-from dkmp.cli import EXIT_FAILURE, EXIT_OK, EXIT_OOD, EXIT_USAGE, main
+from dkmp.cli.args import EXIT_FAILURE, EXIT_OK, EXIT_OOD, EXIT_USAGE
+from dkmp.cli.main import main
 from dkmp.landmarks import LANDMARK_NAMES
-from dkmp.proposal import GeometricProposer, Viewpoint, point_labels, save_cloud_npz
+from dkmp.perception.proposal import GeometricProposer, Viewpoint, point_labels, save_cloud_npz
 
 
 @pytest.fixture(scope="module")
@@ -22,7 +23,7 @@ def scene_files(tmp_path_factory):
     pytest.importorskip("mujoco")
     import dkmp.sim  # noqa: F401  (headless MuJoCo first)
     from dkmp.data import write_dataset
-    from dkmp.proposal_eval import camera_from_metadata
+    from dkmp.experiments.proposal_eval import camera_from_metadata
     from dkmp.sim.generate import generate_dataset
 
     data = generate_dataset("phantom", 3, seed=7, n_workers=1, progress=False)

@@ -9,13 +9,11 @@ import re
 import numpy as np
 import pytest
 
-from dkmp.baselines import DeepMPConfig
-from dkmp.baselines.deepmp import crop_from_training
 from dkmp.data import DemonstrationSet
-from dkmp.endpoint import TrainingConfig
-from dkmp.evaluation import t_interval
-from dkmp.policy import DKMPConfig
-from dkmp.reproduce import (
+from dkmp.data.synthetic import toy_dataset
+from dkmp.experiments.baselines import DeepMPConfig
+from dkmp.experiments.baselines.deepmp import crop_from_training
+from dkmp.experiments.reproduce import (
     EXACT_ROW,
     METHODS,
     SETTINGS,
@@ -26,7 +24,9 @@ from dkmp.reproduce import (
     repetition_splits,
     run_reproduction,
 )
-from dkmp.synthetic import toy_dataset
+from dkmp.model.endpoint import TrainingConfig
+from dkmp.model.metrics import t_interval
+from dkmp.model.policy import DKMPConfig
 
 GREEN = (90, 140, 60)  # the toy image's gallbladder
 GALLBLADDER_ID = 3
@@ -188,7 +188,7 @@ def test_deepmp_crop_recorded_is_from_each_training_split(reproduction):
 
 
 def test_deepmp_crop_ignores_the_test_images():
-    from dkmp.methods import deepmp_crop
+    from dkmp.experiments.methods import deepmp_crop
 
     ds = noisy_toy([])("phantom", 18, 0)
     train, test = ds.subset("train"), ds.subset("test")
@@ -255,7 +255,7 @@ def test_workers_give_the_same_numbers(tmp_path):
 
 
 def test_verdict_uses_two_standard_errors():
-    from dkmp.reproduce import _verdict
+    from dkmp.experiments.reproduce import _verdict
 
     assert _verdict(10.0, 5.0, 11.0, 5.0, 36) == "comparable"  # 2 SE = 2.36 mm
     assert _verdict(10.0, 5.0, 14.0, 5.0, 36) == "DKMP better"
@@ -276,7 +276,7 @@ def test_config_refuses_bad_values():
 
 
 def test_cli_defaults_are_the_config_defaults():
-    from dkmp.cli import build_parser
+    from dkmp.cli.main import build_parser
 
     args = build_parser().parse_args(["reproduce"])
     config = ReproduceConfig()

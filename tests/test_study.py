@@ -8,8 +8,8 @@ from collections import Counter
 import numpy as np
 import pytest
 
-from dkmp.study import StudyConfig, balanced_subset, reduced, run_study, t_interval
-from dkmp.synthetic import toy_dataset
+from dkmp.data.synthetic import toy_dataset
+from dkmp.experiments.study import StudyConfig, balanced_subset, reduced, run_study, t_interval
 
 
 def test_balanced_subset_and_interval():
@@ -58,7 +58,7 @@ def test_reduced_study_has_every_part(tmp_path):
 
 
 def test_study_command_on_given_datasets(tmp_path, capsys):
-    from dkmp.cli import main
+    from dkmp.cli.main import main
     from dkmp.data import write_dataset
 
     paths = {}
@@ -78,7 +78,7 @@ def test_study_command_on_given_datasets(tmp_path, capsys):
 
 
 def test_summarize_orders_training_sizes_by_value():
-    from dkmp.study import summarize
+    from dkmp.experiments.study import summarize
 
     rows = [
         {"method": m, "n_train": n, "endpoint_mm": float(n), "success_rate": 1.0}

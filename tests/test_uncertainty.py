@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from dkmp.errors import InputError, ModelFileError
-from dkmp.uncertainty import ConformalRegion, chi3_quantile
+from dkmp.model.uncertainty import ConformalRegion, chi3_quantile
 
 
 def test_chi3_quantile():

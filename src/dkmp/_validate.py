@@ -7,7 +7,9 @@ that ``n_basis: null`` or ``n_steps: 1e12`` is one clear error instead of a trac
 
 from __future__ import annotations
 
+import argparse
 import math
+from pathlib import Path
 
 import numpy as np
 
@@ -41,3 +43,10 @@ def check_bool(name: str, value: object) -> bool:
     if not isinstance(value, bool | np.bool_):
         raise InputError(f"{name}: expected true or false, got {value!r}")
     return bool(value)
+
+
+def path_type(text: str) -> Path:
+    """An argparse type: a non-empty path."""
+    if not text or "\0" in text:
+        raise argparse.ArgumentTypeError(f"expected a path, got {text!r}")
+    return Path(text)

@@ -6,6 +6,10 @@ message on one line and exits non-zero instead of showing a traceback.
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Iterator
+from pathlib import Path
+
 
 class DkmpError(Exception):
     """Base class of all errors raised on purpose by dkmp."""
@@ -76,3 +80,23 @@ class OutputWriteError(DkmpError, OSError):
 
 class ConvergenceWarning(UserWarning):
     """An iterative fit (EM) stopped at its iteration limit before meeting its tolerance."""
+
+
+def name_option(exc: DkmpError, option: str, path: Path) -> None:
+    """Make ``exc``'s message start with the option (and the file) it is about."""
+    message = str(exc)
+    if message.startswith(option):
+        return
+    exc.args = (
+        f"{option} {message}" if message.startswith(str(path)) else f"{option} {path}: {message}",
+    )
+
+
+@contextlib.contextmanager
+def about(option: str, path: Path) -> Iterator[None]:
+    """Errors raised in the block are about the input ``option`` names."""
+    try:
+        yield
+    except DkmpError as exc:
+        name_option(exc, option, path)
+        raise

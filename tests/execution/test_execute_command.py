@@ -10,10 +10,10 @@ import pytest
 
 pytest.importorskip("mujoco")
 
-from dkmp.cli import main  # noqa: E402
-from dkmp.execution.command import EXIT_FAULT, EXIT_NOT_EXECUTED  # noqa: E402
-from dkmp.execution.outcome import FAULT_KINDS  # noqa: E402
+from dkmp.cli.execute import EXIT_FAULT, EXIT_NOT_EXECUTED  # noqa: E402
+from dkmp.cli.main import main  # noqa: E402
 from dkmp.frames import RigidTransform  # noqa: E402
+from dkmp.robot.control.outcome import FAULT_KINDS  # noqa: E402
 
 
 def test_execute_writes_the_outcome_record_and_figures(sim_policy_dir, tmp_path, capsys):

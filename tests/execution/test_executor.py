@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from dkmp.errors import InputError
-from dkmp.execution.executor import Executor, Path, retraction_vector
-from dkmp.execution.trigger import AutoTrigger, ManualTrigger
 from dkmp.robot.base import RobotHealth
+from dkmp.robot.control.executor import Executor, Path, retraction_vector
+from dkmp.robot.control.trigger import AutoTrigger, ManualTrigger
 from dkmp.scenario import safety_config
 
 from .fake_robot import FakeTissueRobot, straight_trajectory

@@ -13,9 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dkmp.errors import InputError
-from dkmp.execution import input_events
-from dkmp.execution.gamepad import (
+from dkmp.assist.gamepad import (
     ABS_HAT0X,
     ABS_HAT0Y,
     ABS_RY,
@@ -34,7 +32,10 @@ from dkmp.execution.gamepad import (
     looks_like_gamepad,
     mapping_rows,
 )
-from dkmp.execution.input_events import (
+from dkmp.assist.teleop import VELOCITY, Command, ScriptInput, TeleopGuide
+from dkmp.errors import InputError
+from dkmp.robot.control import input_events
+from dkmp.robot.control.input_events import (
     EV_ABS,
     EV_KEY,
     EV_SYN,
@@ -45,7 +46,6 @@ from dkmp.execution.input_events import (
     encode,
     list_input_devices,
 )
-from dkmp.execution.teleop import VELOCITY, Command, ScriptInput, TeleopGuide
 
 SYN = encode(EV_SYN, SYN_REPORT, 0)
 
@@ -336,7 +336,7 @@ def test_the_gamepad_is_found_in_the_device_list(tmp_path):
 
 
 def test_the_command_line_names_the_missing_gamepad(tmp_path, monkeypatch, capsys):
-    from dkmp.cli import main
+    from dkmp.cli.main import main
 
     listing = tmp_path / "devices"
     listing.write_text(DEVICES.split("\n\n")[0])  # a keyboard only
@@ -395,8 +395,8 @@ class ScheduledFifo:
 def test_a_session_driven_by_the_gamepad_records_a_demonstration(fifo, tmp_path):
     pytest.importorskip("mujoco")
     import dkmp.sim  # noqa: F401
+    from dkmp.assist.teleop import TeleopSession
     from dkmp.data import read_dataset
-    from dkmp.execution.teleop import TeleopSession
 
     stick = round(0.4 * 32767)  # 40 % forward and to the right, 50 % right trigger
     schedule = [

@@ -9,22 +9,22 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dkmp.errors import InputError
-from dkmp.evaluation import DirectionRule
-from dkmp.execution.executor import Executor
-from dkmp.execution.rating import (
+from dkmp.assist.rating import (
     DEMONSTRATOR_TENSION_N,
     PARTS,
     RatingRule,
 )
-from dkmp.execution.trial import (
+from dkmp.assist.trial import (
     Surgeon,
     SurgeonConfig,
     surgery_seed,
     wilson_interval,
 )
-from dkmp.execution.trial_command import parse_models
-from dkmp.execution.trigger import AutoTrigger
+from dkmp.cli.trial import parse_models
+from dkmp.errors import InputError
+from dkmp.model.metrics import DirectionRule
+from dkmp.robot.control.executor import Executor
+from dkmp.robot.control.trigger import AutoTrigger
 from dkmp.robot.watched import WatchedRobot
 from dkmp.scenario import safety_config
 
@@ -208,7 +208,7 @@ def test_models_from_the_command_line():
 
 
 def test_command_line_errors_are_one_line(tmp_path, capsys):
-    from dkmp.cli import main
+    from dkmp.cli.main import main
 
     assert main(["trial", "--model", str(tmp_path / "none"), "--out", str(tmp_path / "t")]) == 1
     assert "--model" in capsys.readouterr().err
@@ -228,7 +228,7 @@ def test_command_line_errors_are_one_line(tmp_path, capsys):
 
 
 def test_trial_command_default_matches_the_surgeon_config():
-    from dkmp.execution.trial_command import DEFAULT_MAX_RETRACTIONS
+    from dkmp.cli.trial import DEFAULT_MAX_RETRACTIONS
 
     assert DEFAULT_MAX_RETRACTIONS == SurgeonConfig().max_retractions
 
@@ -237,7 +237,7 @@ def test_trial_and_teleop_choose_the_headless_gl_backend_as_dkmp_sim_does(monkey
     # Parsing `dkmp trial` does not import dkmp.sim, whose import chooses the backend: the
     # commands choose it themselves, with OSMesa where EGL is missing.
     import dkmp.sim._mujoco as gl
-    from dkmp.execution.trial_command import _choose_gl_backend
+    from dkmp.cli.trial import _choose_gl_backend
 
     monkeypatch.setattr(gl, "_backend_library_present", lambda backend: backend == "osmesa")
     monkeypatch.delenv("MUJOCO_GL", raising=False)

@@ -5,8 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dkmp.errors import InputError
-from dkmp.execution.teleop import (
+from dkmp.assist.teleop import (
     ACTIONS,
     KEYS,
     Command,
@@ -14,6 +13,7 @@ from dkmp.execution.teleop import (
     TeleopGuide,
     parse_script,
 )
+from dkmp.errors import InputError
 
 
 def test_script_lines_become_commands():
@@ -67,7 +67,7 @@ def test_guide_steps_velocity_within_the_limits_and_ends():
 
 
 def test_arrow_and_function_keys_are_skipped_and_only_a_lone_escape_quits():
-    from dkmp.execution.teleop import key_actions
+    from dkmp.assist.teleop import key_actions
 
     assert key_actions("w\x1b[A") == ["cranial"]  # an arrow key does not quit
     assert key_actions("\x1b[1;5Cd\x1bOP") == ["right"]  # ctrl-arrow, F1

@@ -6,9 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from dkmp.assist.assisted import trim_settling_tail
 from dkmp.errors import InputError
-from dkmp.execution.assisted import trim_settling_tail
-from dkmp.execution.executor import retraction_vector
+from dkmp.robot.control.executor import retraction_vector
 
 
 def _bell(n: int = 100) -> np.ndarray:

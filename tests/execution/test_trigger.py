@@ -11,7 +11,7 @@ import urllib.request
 import pytest
 
 from dkmp.errors import InputError
-from dkmp.execution.trigger import (
+from dkmp.robot.control.trigger import (
     AutoTrigger,
     HttpTrigger,
     KeyTrigger,

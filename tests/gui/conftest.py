@@ -46,7 +46,7 @@ def gui_data():
 def gui_policy(gui_data, fast_config):
     """DKMP on the fixture demonstrations (seconds); the first step of the assisted phantom
     surgery with seed 0 lies inside its training envelope."""
-    from dkmp.policy import DKMPPolicy
+    from dkmp.model.policy import DKMPPolicy
 
     policy = DKMPPolicy(fast_config).fit(gui_data.subset("train"), gui_data.subset("val"))
     policy.training_summary["scenario"] = "phantom"

@@ -212,8 +212,8 @@ def test_undo_and_reset_withdraw_the_plan(make_app, recorded, gui_policy):
 def test_a_confirmed_plan_cannot_be_changed_and_a_queued_trigger_is_withdrawn(
     make_app, recorded, gui_policy
 ):
-    from dkmp.execution.trigger import TriggerState
     from dkmp.gui.trigger import GuiTrigger
+    from dkmp.robot.control.trigger import TriggerState
 
     app = make_app(recorded, lambda: gui_policy)
     assert app.wait_ready(60)
@@ -268,7 +268,7 @@ def test_a_non_loopback_host_needs_the_explicit_flag():
 
 
 def test_dkmp_gui_refuses_a_remote_host_without_the_flag(capsys):
-    from dkmp.cli import main
+    from dkmp.cli.main import main
 
     with pytest.raises(SystemExit) as exit_info:
         main(["gui", "--host", "192.168.1.5", "--port", "0"])
@@ -278,7 +278,7 @@ def test_dkmp_gui_refuses_a_remote_host_without_the_flag(capsys):
 
 
 def test_dkmp_gui_refuses_to_replace_a_log_and_names_a_missing_scene(tmp_path, capsys):
-    from dkmp.cli import main
+    from dkmp.cli.main import main
 
     log = tmp_path / "old.json"
     log.write_text("{}")
@@ -302,7 +302,7 @@ class _FixedProposer:
         self.calls = 0
 
     def propose(self, cloud, segmentation_labels=None, camera=None, known=None):
-        from dkmp.proposal import LandmarkProposal, Proposal
+        from dkmp.perception.proposal import LandmarkProposal, Proposal
 
         self.calls += 1
         return Proposal(
@@ -410,8 +410,8 @@ def test_a_failing_proposer_is_shown_and_the_surgeon_picks(make_app, recorded, g
 def test_dkmp_gui_takes_a_threshold_only_with_propose():
     import argparse
 
-    from dkmp.cli import UsageError
-    from dkmp.gui.command import register, run_gui
+    from dkmp.cli.args import UsageError
+    from dkmp.cli.gui import register, run_gui
 
     parser = argparse.ArgumentParser(prog="dkmp")
     register(parser.add_subparsers())
@@ -439,8 +439,8 @@ def test_dkmp_gui_refuses_options_of_the_other_source(argv, message):
     their options are refused before anything is opened, not silently ignored."""
     import argparse
 
-    from dkmp.cli import UsageError
-    from dkmp.gui.command import register, run_gui
+    from dkmp.cli.args import UsageError
+    from dkmp.cli.gui import register, run_gui
 
     parser = argparse.ArgumentParser(prog="dkmp")
     register(parser.add_subparsers())

@@ -16,12 +16,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dkmp.execution.outcome import STOP_REASONS
 from dkmp.gui.app import Phase
 from dkmp.gui.browser import wait_for
 from dkmp.gui.sources import LiveSource
 from dkmp.gui.tour import _click, _intended, prefill_tour, tour
 from dkmp.landmarks import LANDMARK_NAMES
+from dkmp.robot.control.outcome import STOP_REASONS
 
 pytestmark = pytest.mark.browser
 
@@ -223,7 +223,7 @@ def test_ctrl_c_of_the_server_mid_retraction_holds_the_arm_and_exits_130(
     gui_policy.save(model)
     src = str(Path(__file__).resolve().parents[2] / "src")
     env = {**os.environ, "PYTHONPATH": src, "OMP_NUM_THREADS": "1"}
-    script = "import sys; from dkmp_entry import main; sys.exit(main())"
+    script = "import sys; from dkmp.cli import main; sys.exit(main())"
     argv = ["gui", "--model", str(model), "--seed", "0", "--steps", "3", "--port", "0"]
     argv += ["--propose", "--log", str(log)]
     proc = subprocess.Popen(

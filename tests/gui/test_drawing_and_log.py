@@ -203,8 +203,8 @@ def test_a_bad_log_is_one_error_naming_the_file(tmp_path, content, match):
 def test_a_logged_outcome_becomes_an_outcome_again():
     from execution.fake_robot import FakeTissueRobot, straight_trajectory
 
-    from dkmp.execution.executor import Executor
-    from dkmp.execution.trigger import AutoTrigger
+    from dkmp.robot.control.executor import Executor
+    from dkmp.robot.control.trigger import AutoTrigger
     from dkmp.scenario import safety_config
 
     robot = FakeTissueRobot(a=2000.0, b=10.0)

@@ -9,11 +9,11 @@ import pytest
 from execution.fake_robot import FakeTissueRobot, straight_trajectory
 
 from dkmp.errors import InputError
-from dkmp.execution.executor import Executor
-from dkmp.execution.trigger import STOP_CAUSES, TriggerState
 from dkmp.gui.state import LANDMARK_HINTS, LANDMARK_TITLES, LandmarkSet
 from dkmp.gui.trigger import GuiTrigger
 from dkmp.landmarks import LANDMARK_DESCRIPTIONS, LANDMARK_NAMES
+from dkmp.robot.control.executor import Executor
+from dkmp.robot.control.trigger import STOP_CAUSES, TriggerState
 from dkmp.robot.watched import WatchedRobot
 from dkmp.scenario import safety_config
 
@@ -251,7 +251,7 @@ def test_a_failing_watcher_never_stops_a_retraction():
     def broken() -> None:
         raise RuntimeError("the view went away")
 
-    from dkmp.execution.trigger import AutoTrigger
+    from dkmp.robot.control.trigger import AutoTrigger
 
     watched = WatchedRobot(robot, broken)
     out = Executor(watched, safety_config("ex-vivo"), AutoTrigger()).execute(
@@ -264,7 +264,7 @@ def test_a_failing_watcher_never_stops_a_retraction():
 
 
 def _proposal(confidences: dict[str, float], missing: tuple[str, ...] = ()):
-    from dkmp.proposal import LandmarkProposal, Proposal
+    from dkmp.perception.proposal import LandmarkProposal, Proposal
 
     return Proposal(
         tuple(

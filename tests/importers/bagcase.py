@@ -15,7 +15,7 @@ import bagkit
 import numpy as np
 import pytest
 
-from dkmp.importers.command import register
+from dkmp.cli.import_bag import register
 from dkmp.landmarks import LANDMARK_NAMES
 
 RATE = 25.0  # Hz: the rate of dkmp's simulated data, and the import rate of the tests
@@ -107,7 +107,7 @@ def make_setup(
 
 
 def run_command(*argv: str) -> int:
-    """Run ``dkmp import-bag ARGV`` through its own parser (as ``dkmp.cli`` will)."""
+    """Run ``dkmp import-bag ARGV`` through its own parser (as ``dkmp.cli.main`` will)."""
     parser = argparse.ArgumentParser(prog="dkmp")
     register(parser.add_subparsers(dest="command", required=True))
     args = parser.parse_args(["import-bag", *argv])

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import pytest
 
-from dkmp.synthetic import toy_dataset
+from dkmp.data.synthetic import toy_dataset
 
 
 @pytest.fixture(scope="session")

@@ -14,8 +14,8 @@ pytest.importorskip("rosbags")
 import bagkit  # noqa: E402
 from bagcase import TOPIC_MAP, import_fails, labels_content  # noqa: E402
 
+from dkmp.data.importers.rosbag import import_bag  # noqa: E402
 from dkmp.errors import DatasetError, InputError  # noqa: E402
-from dkmp.importers.rosbag import import_bag  # noqa: E402
 
 
 def drop(topic: str, keep=lambda i, m: False):
@@ -119,7 +119,7 @@ def test_unsorted_stamps(setup_factory):
 
 def test_unsorted_stamps_sorted_when_asked(setup_factory, demos, caplog):
     s = setup_factory(edit=swap_stamps(10), topic_map=TOPIC_MAP + "\n[checks]\nsort = true\n")
-    with caplog.at_level(logging.WARNING, logger="dkmp.importers"):
+    with caplog.at_level(logging.WARNING, logger="dkmp.data.importers"):
         got = import_bag(s.bag, s.topics).dataset.demos
     assert "/tool_pose: 1 message(s) out of order" in caplog.text
     # Messages 10 and 11 swapped stamps (and so positions): sorted, one stamp repeats and goes.
@@ -143,7 +143,7 @@ def test_empty_demonstration_is_skipped_and_logged(setup_factory, demos, caplog)
     labels = labels_content(demos)
     labels["demos"] = {"0": labels["demos"]["0"], "2": labels["demos"]["1"]}
     s = setup_factory(edit=tap, labels=labels)
-    with caplog.at_level(logging.WARNING, logger="dkmp.importers"):
+    with caplog.at_level(logging.WARNING, logger="dkmp.data.importers"):
         result = import_bag(s.bag, s.topics)
     assert [d.extra["bag_index"] for d in result.dataset.demos] == [0, 2]
     (skip,) = result.skipped

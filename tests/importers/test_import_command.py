@@ -87,6 +87,6 @@ def test_importing_dkmp_does_not_import_rosbags():
     import subprocess
     import sys
 
-    code = "import sys, dkmp, dkmp.importers.command; print('rosbags' in sys.modules)"
+    code = "import sys, dkmp, dkmp.cli.import_bag; print('rosbags' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"

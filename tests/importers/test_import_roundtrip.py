@@ -20,7 +20,7 @@ from bagcase import RATE, TOPIC_MAP, labels_content  # noqa: E402
 from float_bounds import U64, assert_within  # noqa: E402
 
 from dkmp import __version__  # noqa: E402
-from dkmp.importers.rosbag import import_bag  # noqa: E402
+from dkmp.data.importers.rosbag import import_bag  # noqa: E402
 
 STORAGES = ("sqlite3", "mcap")
 TF_POSE_MAP = TOPIC_MAP.replace('topic = "/tool_pose"', 'tf_frame = "grasper_tip"')
@@ -239,7 +239,7 @@ def test_bag_time_instead_of_header_stamps(setup_factory, demos):
 
 def test_off_grid_recording_keeps_its_endpoint(setup_factory):
     # The toy demonstrations at their own times (about 30 Hz, not on the 25 Hz grid).
-    from dkmp.synthetic import toy_dataset
+    from dkmp.data.synthetic import toy_dataset
 
     originals = toy_dataset("ex-vivo", 12, seed=0).demos[:2]
     for d in originals:

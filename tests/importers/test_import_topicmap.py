@@ -13,9 +13,9 @@ pytest.importorskip("rosbags")
 
 from bagcase import TOPIC_MAP, import_fails, labels_content  # noqa: E402
 
+from dkmp.data.importers.labels import load_labels  # noqa: E402
+from dkmp.data.importers.topicmap import load_topic_map  # noqa: E402
 from dkmp.errors import InputError  # noqa: E402
-from dkmp.importers.labels import load_labels  # noqa: E402
-from dkmp.importers.topicmap import load_topic_map  # noqa: E402
 
 
 def test_the_example_topic_map_is_valid():

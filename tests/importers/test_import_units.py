@@ -12,12 +12,12 @@ pytest.importorskip("rosbags")
 import bagkit  # noqa: E402
 from float_bounds import U32, U64  # noqa: E402
 
+from dkmp.data.importers import messages  # noqa: E402
+from dkmp.data.importers.streams import NS, BagClock, gap_limit, interpolate, order_stamps, ticks  # noqa: E402
+from dkmp.data.importers.tf import TransformBuffer, slerp  # noqa: E402
+from dkmp.data.importers.topicmap import Checks  # noqa: E402
 from dkmp.errors import DatasetError  # noqa: E402
 from dkmp.frames import quaternion_matrix  # noqa: E402
-from dkmp.importers import messages  # noqa: E402
-from dkmp.importers.streams import NS, BagClock, gap_limit, interpolate, order_stamps, ticks  # noqa: E402
-from dkmp.importers.tf import TransformBuffer, slerp  # noqa: E402
-from dkmp.importers.topicmap import Checks  # noqa: E402
 
 CLOCK = BagClock(0)
 CHECKS = Checks(jump=0.5, gap_periods=10.0, min_gap=0.2, sort=False)

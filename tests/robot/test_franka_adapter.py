@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from dkmp.errors import InputError
-from dkmp.execution.executor import Executor
-from dkmp.execution.trigger import AutoTrigger, ManualTrigger
+from dkmp.robot.control.executor import Executor
+from dkmp.robot.control.trigger import AutoTrigger, ManualTrigger
 from dkmp.robot.franka import FrankaRobot
 from dkmp.scenario import safety_config
 

@@ -7,7 +7,7 @@ import pytest
 from float_bounds import U64, gamma
 
 from dkmp.errors import InputError
-from dkmp.robot import panda_kinematics as pk
+from dkmp.robot import kinematics as pk
 
 #: A tool centre point 0.43 m along the flange's z axis (adapter plus laparoscopic shaft).
 TCP = pk.translation((0.0, 0.0, 0.43))

@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 
 import dkmp.sim  # noqa: F401  (headless MuJoCo first)
-from dkmp.execution.executor import Executor, retraction_vector  # noqa: E402
-from dkmp.execution.trigger import AutoTrigger  # noqa: E402
-from dkmp.robot import panda_kinematics as pk  # noqa: E402
-from dkmp.robot.scene_panda import panda_scene  # noqa: E402
+from dkmp.robot import kinematics as pk  # noqa: E402
+from dkmp.robot.control.executor import Executor, retraction_vector  # noqa: E402
+from dkmp.robot.control.trigger import AutoTrigger  # noqa: E402
 from dkmp.scenario import safety_config  # noqa: E402
+from dkmp.sim.panda_scene import panda_scene  # noqa: E402
 from dkmp.sim.scene import SceneSpec  # noqa: E402
 
 

@@ -10,9 +10,9 @@ import dkmp.sim  # noqa: F401  (sets the headless MUJOCO_GL default before MuJoC
 mujoco = pytest.importorskip("mujoco")
 
 from dkmp.errors import InputError  # noqa: E402
-from dkmp.robot import panda_kinematics as pk  # noqa: E402
-from dkmp.robot import scene_panda  # noqa: E402
-from dkmp.robot import sim_panda as sp  # noqa: E402
+from dkmp.robot import kinematics as pk  # noqa: E402
+from dkmp.sim import panda as sp  # noqa: E402
+from dkmp.sim import panda_scene as scene_panda  # noqa: E402
 
 #: A grasping point of the gallbladder scenes.
 GRASP = np.array([0.0, -0.02, 0.0])

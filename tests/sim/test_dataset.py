@@ -11,13 +11,13 @@ import dkmp.sim  # noqa: F401
 
 pytest.importorskip("mujoco")
 
+from dkmp.cli.simulate import register  # noqa: E402
 from dkmp.data import CLASSES, read_dataset, write_dataset  # noqa: E402
 from dkmp.errors import OutputExistsError  # noqa: E402
 from dkmp.landmarks import validate_landmarks  # noqa: E402
 from dkmp.scenario import force_limit  # noqa: E402
 from dkmp.sim.camera import CameraConfig  # noqa: E402
 from dkmp.sim.checks import rule_rates  # noqa: E402
-from dkmp.sim.command import register  # noqa: E402
 from dkmp.sim.dissection import class_of_position  # noqa: E402
 from dkmp.sim.generate import generate_dataset, plan_dataset  # noqa: E402
 from dkmp.sim.objects import OBJECT_IDS  # noqa: E402
@@ -184,7 +184,7 @@ def test_simulate_previews_appear_only_with_their_dataset(phantom, tmp_path, mon
     """--preview is written together with the dataset: a failed dataset write leaves neither."""
     import dkmp.data
     import dkmp.sim.generate as generate
-    from dkmp.cli import main
+    from dkmp.cli.main import main
 
     def full_disk(*args, **kwargs):
         raise OSError(28, "No space left on device", str(args[0]))

@@ -169,7 +169,7 @@ def test_expert_stops_at_the_force_limit():
 def test_the_expert_pulls_through_the_executor_and_its_faults_stop_it(monkeypatch):
     """Demonstrations and assisted retractions share one safety code: the expert's retraction
     is the executor's run, so a bad force reading stops it in a safe hold."""
-    from dkmp.execution import executor as executor_module
+    from dkmp.robot.control import executor as executor_module
     from dkmp.sim.scene_robot import SceneRobot
 
     runs = []

@@ -11,10 +11,10 @@ import dkmp.sim  # noqa: F401
 
 pytest.importorskip("mujoco")
 
-from dkmp.cli import main  # noqa: E402
+from dkmp.cli.main import main  # noqa: E402
 from dkmp.data import read_dataset  # noqa: E402
 from dkmp.data.append import DatasetAppender  # noqa: E402
-from dkmp.policy import DKMPPolicy  # noqa: E402
+from dkmp.model.policy import DKMPPolicy  # noqa: E402
 
 SCRIPT = """
 # a left and a right next point on the phantom
@@ -95,7 +95,7 @@ def test_pacing_drops_a_lag_instead_of_sprinting_to_catch_up(monkeypatch):
     that left it far behind it re-anchors, so the scene never runs faster than real time."""
     from types import SimpleNamespace
 
-    import dkmp.execution.teleop as teleop
+    import dkmp.assist.teleop as teleop
 
     wall = {"t": 0.0}
     slept = []

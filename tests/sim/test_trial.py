@@ -14,9 +14,9 @@ import dkmp.sim  # noqa: F401
 
 pytest.importorskip("mujoco")
 
-from dkmp.cli import main  # noqa: E402
-from dkmp.execution.rating import PARTS, tension_along_line, tension_at  # noqa: E402
-from dkmp.policy import DKMPPolicy  # noqa: E402
+from dkmp.assist.rating import PARTS, tension_along_line, tension_at  # noqa: E402
+from dkmp.cli.main import main  # noqa: E402
+from dkmp.model.policy import DKMPPolicy  # noqa: E402
 from dkmp.sim.scene import SceneSpec, build_scene  # noqa: E402
 
 
@@ -124,7 +124,7 @@ def test_short_surgery_report_has_every_part(small_model, tmp_path):
 
 def _fake_proposal(confidences: dict[str, float], positions: np.ndarray):
     from dkmp.landmarks import LANDMARK_NAMES
-    from dkmp.proposal import LandmarkProposal, Proposal
+    from dkmp.perception.proposal import LandmarkProposal, Proposal
 
     return Proposal(
         tuple(
@@ -135,7 +135,7 @@ def _fake_proposal(confidences: dict[str, float], positions: np.ndarray):
 
 
 def test_the_confident_proposals_replace_the_clicks_and_an_invalid_set_is_clicked(phantom):
-    from dkmp.execution.trial import combine_landmarks
+    from dkmp.assist.trial import combine_landmarks
 
     demo = phantom.demos[0]
     exact, clicked = demo.landmarks_exact, demo.landmarks
@@ -201,7 +201,7 @@ def test_short_surgery_with_proposed_landmarks_counts_the_clicks(small_model, tm
 
 
 def test_a_broken_penetration_measurement_is_an_error_not_a_pass(small_model, monkeypatch):
-    from dkmp.execution.trial import SurgeonConfig, TrialConfig, run_surgery
+    from dkmp.assist.trial import SurgeonConfig, TrialConfig, run_surgery
     from dkmp.sim.scene import Scene
 
     real = Scene.penetration

@@ -50,7 +50,14 @@ from dkmp.data.schema import (
     Field,
 )
 from dkmp.data.splits import METHOD_GIVEN, validate_splits
-from dkmp.errors import DatasetError, DemonstrationIndexError, InputError, OutputWriteError
+from dkmp.errors import (
+    DatasetError,
+    DemonstrationIndexError,
+    DkmpError,
+    InputError,
+    OutputWriteError,
+    about,
+)
 
 #: What h5py raises for a file it cannot read (besides our own DatasetError, a ValueError).
 _H5_ERRORS = (OSError, RuntimeError, KeyError, TypeError, ValueError, AttributeError)
@@ -724,3 +731,22 @@ def _file_image(
     except (OSError, RuntimeError, TypeError, ValueError) as exc:
         raise DatasetError(f"writing {path}: {_one_line(exc)}") from None
     return buffer
+
+
+def read_input(
+    option: str, path: str | os.PathLike, heavy: bool = False, demos: list[int] | None = None
+) -> DemonstrationSet:
+    """The dataset at ``path``, light (no images or point clouds) unless ``heavy`` (then for
+    the demonstrations ``demos`` only, or all); errors name ``option``."""
+    path = Path(path)
+    try:
+        with about(option, path):
+            return read_dataset(path, images=heavy, point_clouds=heavy, demos=demos)
+    except OSError as exc:
+        raise DatasetError(f"{option} {path}: cannot read it ({exc.strerror or exc})") from exc
+    except (ValueError, TypeError, KeyError, IndexError, OverflowError, RecursionError) as exc:
+        if isinstance(exc, DkmpError):
+            raise
+        raise DatasetError(
+            f"{option} {path}: not a readable dkmp dataset ({type(exc).__name__}: {exc})"
+        ) from exc

@@ -11,8 +11,9 @@ take control while the robot is still), the others watch.  What happens, in orde
    marker and a label; any one can be picked again (its button), the last change undone, or
    all reset.  The time from the first to the latest landmark click is shown beside the
    paper's 44 s (phantom) and 64 s (ex vivo).  With the pre-fill on (``propose=True``,
-   ``dkmp gui --propose``) a landmark proposer (:mod:`dkmp.proposal`) runs on every new scene
-   first: the landmarks it is confident of are set and marked "proposed (confidence 0.xx)",
+   ``dkmp gui --propose``) a landmark proposer (:mod:`dkmp.perception.proposal`) runs on every
+   new scene first: the landmarks it is confident of are set and marked "proposed (confidence
+   0.xx)",
    the others are left for the surgeon and the sequence starts at the first of them; in a live
    surgery the start confirmed at an earlier retraction is carried over (the liver bed does
    not move).  The surgeon confirms the proposal (the prediction follows as for picked
@@ -62,7 +63,6 @@ from typing import Any
 import numpy as np
 
 from dkmp.errors import DkmpError, InputError
-from dkmp.execution.trigger import STOP_CAUSES, TriggerState
 from dkmp.gui.drawing import SceneDrawer
 from dkmp.gui.log import SurgeryLog
 from dkmp.gui.picking import PICK_RADIUS_PX, ViewCamera, nearest_point, pick
@@ -80,6 +80,7 @@ from dkmp.gui.text import (
 )
 from dkmp.gui.trigger import GuiTrigger
 from dkmp.landmarks import LANDMARK_NAMES
+from dkmp.robot.control.trigger import STOP_CAUSES, TriggerState
 
 #: Largest cloud drawn (and picked from); larger clouds are subsampled with a fixed seed.
 DEFAULT_MAX_POINTS = 200_000
@@ -140,7 +141,7 @@ class SurgeonApp:
     source : LiveSource or RecordedSource
         What is operated on.
     load_model : callable
-        Returns the :class:`dkmp.policy.DKMPPolicy`; called once, in a thread of its own (it
+        Returns the :class:`dkmp.model.policy.DKMPPolicy`; called once, in a thread of its own (it
         may simulate and train the default model the first time).  What it raises is shown.
     model_label : str
         How the page names the model (its directory, or "default model").
@@ -159,8 +160,8 @@ class SurgeonApp:
     propose : bool
         Pre-fill every new scene's landmarks from a landmark proposal (module docstring);
         off by default (the surgeon picks all five).
-    proposer : dkmp.proposal.LandmarkProposer, optional
-        What proposes them (default :class:`dkmp.proposal.GeometricProposer`, confidence
+    proposer : dkmp.perception.proposal.LandmarkProposer, optional
+        What proposes them (default :class:`dkmp.perception.proposal.GeometricProposer`, confidence
         threshold 0.5); given, it implies ``propose``.
     """
 
@@ -233,11 +234,12 @@ class SurgeonApp:
         self._errors: list[str] = []
         self.propose = bool(propose) or proposer is not None
         if self.propose and proposer is None:
-            from dkmp.proposal import GeometricProposer
+            from dkmp.perception.proposal import GeometricProposer
 
             proposer = GeometricProposer()
         self.proposer: Any = proposer
-        self.proposal: Any = None  # the current scene's proposal (dkmp.proposal.Proposal)
+        # The current scene's proposal (dkmp.perception.proposal.Proposal).
+        self.proposal: Any = None
         self.proposal_error: str | None = None
         self.proposal_seconds: float | None = None
         self._known_start: np.ndarray | None = None  # confirmed at an executed retraction

@@ -186,7 +186,7 @@ def feature_arrows(landmarks: np.ndarray, attribution: Any | None = None) -> lis
     Parameters
     ----------
     landmarks : ndarray, shape (5, 3)
-    attribution : dkmp.attribution.Attribution, optional
+    attribution : dkmp.model.attribution.Attribution, optional
         Each arrow's share is the size of its feature's contribution to the endpoint
         (:attr:`Attribution.per_feature`, norm over the three axes) over the sum of all.
     """

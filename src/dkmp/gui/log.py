@@ -210,7 +210,7 @@ def read_log(path: str | os.PathLike) -> dict[str, Any]:
 
 
 def outcome_from_dict(record: dict[str, Any]):
-    """The :class:`dkmp.execution.outcome.Outcome` of a logged retraction (``outcome``
+    """The :class:`dkmp.robot.control.outcome.Outcome` of a logged retraction (``outcome``
     field), e.g. to plot its force profile again.
 
     Raises
@@ -218,7 +218,7 @@ def outcome_from_dict(record: dict[str, Any]):
     InputError
         A field is missing or has the wrong shape.
     """
-    from dkmp.execution.outcome import Outcome
+    from dkmp.robot.control.outcome import Outcome
 
     def array(name: str, cols: int | None) -> np.ndarray:
         try:

@@ -1,13 +1,13 @@
 """What the surgeon's screen operates on: a live simulated surgery, or a recorded scene.
 
-* :class:`LiveSource` — one :class:`dkmp.execution.assisted.AssistedSurgery` with the simulated
+* :class:`LiveSource` — one :class:`dkmp.assist.assisted.AssistedSurgery` with the simulated
   Panda holding the gallbladder: the page shows the camera's cloud, the confirm runs the
   force-limited executor, the cut and the next step follow on the same tissue.
 * :class:`RecordedSource` — one demonstration of a dataset file (its point cloud and image):
   the landmarks are picked and the prediction is shown beside the demonstrated retraction,
   but there is no robot, so nothing is executed.
 
-Each :class:`View` also carries what a landmark proposer (:mod:`dkmp.proposal`) needs to
+Each :class:`View` also carries what a landmark proposer (:mod:`dkmp.perception.proposal`) needs to
 pre-fill the landmarks: the segmentation (the live camera's image, or the one the dataset
 stored) and the camera that took it (:func:`propose_view`).
 
@@ -55,7 +55,8 @@ class View:
         Object ids (:data:`dkmp.sim.objects.OBJECT_IDS`): a segmentation image taken with
         ``sensor``, or one label per point of ``cloud``; None where the scene has none.
     sensor : object or None
-        The camera that measured ``cloud`` (a :class:`dkmp.proposal.Camera`: position, width,
+        The camera that measured ``cloud`` (a :class:`dkmp.perception.proposal.Camera`: position,
+        width,
         height, project); None where unknown.
     """
 
@@ -72,13 +73,13 @@ class View:
 
 
 def propose_view(view: View, proposer: Any = None, known: dict | None = None):
-    """The landmark proposal for ``view`` (:class:`dkmp.proposal.Proposal`).
+    """The landmark proposal for ``view`` (:class:`dkmp.perception.proposal.Proposal`).
 
     Parameters
     ----------
     view : View
-    proposer : dkmp.proposal.LandmarkProposer, optional
-        Default :class:`dkmp.proposal.GeometricProposer`.
+    proposer : dkmp.perception.proposal.LandmarkProposer, optional
+        Default :class:`dkmp.perception.proposal.GeometricProposer`.
     known : dict, optional
         Landmarks known for the scene (e.g. ``{"start": p}``, confirmed earlier in the same
         surgery).
@@ -88,7 +89,7 @@ def propose_view(view: View, proposer: Any = None, known: dict | None = None):
     InputError
         The proposer's complaint about the cloud, the segmentation or the camera.
     """
-    from dkmp.proposal import propose_landmarks
+    from dkmp.perception.proposal import propose_landmarks
 
     camera = view.sensor
     segmentation = view.segmentation
@@ -106,7 +107,7 @@ class Plan:
     Attributes
     ----------
     landmarks : ndarray, shape (5, 3)
-    prediction : dkmp.policy.Prediction
+    prediction : dkmp.model.policy.Prediction
     predict_seconds : float
         Wall time of the prediction.
     mean : ndarray, shape (T, 3)
@@ -115,7 +116,7 @@ class Plan:
         Its covariance per step.
     robot_path : ndarray, shape (T, 3), or None
         What the robot would follow: the mean shifted to start at the measured grasper.
-    assistance : dkmp.execution.assisted.Assistance or None
+    assistance : dkmp.assist.assisted.Assistance or None
         The live prediction as the executor takes it.
     """
 
@@ -195,7 +196,7 @@ class LiveSource:
 
     def open(self) -> None:
         """Build the simulated scene and the robot (a few seconds)."""
-        from dkmp.execution.assisted import AssistedSurgery
+        from dkmp.assist.assisted import AssistedSurgery
 
         if self.surgery is None:
             self.surgery = AssistedSurgery(self.scenario, seed=self.seed, steps=self.steps)
@@ -328,7 +329,7 @@ class RecordedSource:
             raise InputError(f"--scene {self.path}: demonstration {self.index} has no point cloud")
         self.demo, self.scenario = demo, demo.scenario
         try:
-            from dkmp.proposal_eval import camera_from_metadata
+            from dkmp.experiments.proposal_eval import camera_from_metadata
 
             self.camera = camera_from_metadata(data.metadata)
         except Exception:  # noqa: BLE001 (no camera: the proposal leaves every landmark open)

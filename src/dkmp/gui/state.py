@@ -4,7 +4,7 @@ reset, and the time it took (the paper's 44 s on the phantom, 64 s ex vivo).
 :class:`LandmarkSet` knows nothing of browsers or clouds: it is told where each click landed
 and keeps the landmarks, which one the next click sets, an undo history and the click times.
 
-With a landmark proposal (:mod:`dkmp.proposal`) the set can be *pre-filled*
+With a landmark proposal (:mod:`dkmp.perception.proposal`) the set can be *pre-filled*
 (:meth:`LandmarkSet.prefill`): the landmarks proposed with a confidence at or above the
 proposal's threshold are set (marked as proposed, with their confidence), the others are left
 for the surgeon, and the guided sequence starts at the first of those.  A re-pick or a move of
@@ -102,7 +102,7 @@ class Proposed:
     reason : str
         What the proposal rests on, in words.
     source : str
-        How it was made (:data:`dkmp.proposal.SOURCES`).
+        How it was made (:data:`dkmp.perception.proposal.SOURCES`).
     filled : bool
         Whether it was pre-filled (confidence at or above the threshold).
     """
@@ -175,7 +175,7 @@ class LandmarkSet:
 
         Parameters
         ----------
-        proposal : dkmp.proposal.Proposal
+        proposal : dkmp.perception.proposal.Proposal
             Or anything with ``landmarks`` (each with ``name``, ``position`` (3,) or None,
             ``confidence``, ``reason``, ``source``) and ``threshold``.
         keep_effort : bool

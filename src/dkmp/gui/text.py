@@ -22,7 +22,7 @@ _CLASS_OF_PULL = {"right": "left", "left": "right", "middle": "middle"}
 
 
 def _lateral_threshold() -> float:
-    from dkmp.evaluation import DirectionRule
+    from dkmp.model.metrics import DirectionRule
 
     return DirectionRule().lateral
 
@@ -82,7 +82,7 @@ def direction_text(landmarks: np.ndarray, endpoint: np.ndarray) -> str:
     )
 
 
-#: The plausibility checks of :mod:`dkmp.ood` as a surgeon reads them.
+#: The plausibility checks of :mod:`dkmp.model.ood` as a surgeon reads them.
 CHECK_WORDS: dict[str, str] = {
     "left_right_swapped": "the ends of the dissection line look swapped: the left end lies "
     "where the right end lies in every training scene",
@@ -158,7 +158,7 @@ def picking_time_text(seconds: float | None, scenario: str | None, prefilled: bo
 
 
 def prediction_time_text(seconds: float, scenario: str | None) -> str:
-    from dkmp.reproduce import PAPER_INFERENCE_MS
+    from dkmp.experiments.reproduce import PAPER_INFERENCE_MS
 
     paper = ", ".join(f"{v} ms {k}" for k, v in PAPER_INFERENCE_MS.items())
     return f"Prediction time: {seconds * 1e3:.2f} ms (paper, on CPU: {paper})"
@@ -166,7 +166,7 @@ def prediction_time_text(seconds: float, scenario: str | None) -> str:
 
 def outcome_rows(outcome) -> list[tuple[str, str]]:
     """The outcome record as (field, value) rows for the page."""
-    from dkmp.execution.outcome import STOP_REASONS
+    from dkmp.robot.control.outcome import STOP_REASONS
 
     reason = outcome.stop_reason + (f" ({outcome.fault})" if outcome.fault else "")
     rows = [
@@ -179,7 +179,7 @@ def outcome_rows(outcome) -> list[tuple[str, str]]:
         ("reached the predicted endpoint", "yes" if outcome.reached_end else "no"),
     ]
     if outcome.stop_cause:
-        from dkmp.execution.trigger import STOP_CAUSES
+        from dkmp.robot.control.trigger import STOP_CAUSES
 
         rows.insert(1, ("stopped by", STOP_CAUSES.get(outcome.stop_cause, outcome.stop_cause)))
     return rows

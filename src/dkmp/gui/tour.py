@@ -155,7 +155,7 @@ def _wait_message(page: SurgeonPage, text: str) -> str:
 def _robot_path_error(app: Any, reference: Any) -> float:
     """Largest gap (m) between the robot's drawn path and the policy's mean moved to start at
     the arm's tool, without its settling tail (what the executor runs)."""
-    from dkmp.execution.assisted import trim_settling_tail
+    from dkmp.assist.assisted import trim_settling_tail
 
     tool = app.source.to_scene(app.source.surgery.robot.tool_pose()[0])
     robot_path = app.drawer.drawn["prediction/robot"]
@@ -457,11 +457,11 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
 
     def load():
-        from dkmp.policy import DKMPPolicy
+        from dkmp.model.policy import DKMPPolicy
 
         if args.model is not None:
             return DKMPPolicy.load(args.model)
-        from dkmp.default_model import default_model
+        from dkmp.assist.default_model import default_model
 
         return default_model(args.scenario)
 

@@ -1,6 +1,6 @@
 """The confirm of the surgeon's screen: a button on the page, held by one browser tab.
 
-:class:`GuiTrigger` is the GUI button of :mod:`dkmp.execution.trigger`: the executor arms it
+:class:`GuiTrigger` is the GUI button of :mod:`dkmp.robot.control.trigger`: the executor arms it
 when a prediction is ready, **Confirm** confirms, **Stop** stops.  It belongs to the tab that
 controls the surgery: a press from another tab is refused, and when the controlling tab goes
 away (closed, reloaded, network lost) the trigger stops — a retraction in motion ends at once
@@ -11,7 +11,7 @@ connection as its dead-man switch.
 
 One trigger serves one plan: once stopped it stays stopped, even when the executor arms it
 afterwards (a plan withdrawn before the executor got to it must never wait for a confirm).
-Every stop names its cause (:data:`dkmp.execution.trigger.STOP_CAUSES`: the Stop button, a
+Every stop names its cause (:data:`dkmp.robot.control.trigger.STOP_CAUSES`: the Stop button, a
 stop key, the tab closed or reloaded, control passed, the plan withdrawn, the server
 interrupted), and the outcome record carries it.
 """
@@ -21,7 +21,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 from dkmp.errors import InputError
-from dkmp.execution.trigger import Trigger, TriggerState
+from dkmp.robot.control.trigger import Trigger, TriggerState
 
 
 class GuiTrigger(Trigger):

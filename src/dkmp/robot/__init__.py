@@ -1,8 +1,8 @@
 """The robot: Franka Panda kinematics (numpy) and a simulated Panda for MuJoCo scenes.
 
-* :mod:`dkmp.robot.panda_kinematics` (numpy only): modified-DH forward kinematics, geometric
+* :mod:`dkmp.robot.kinematics` (numpy only): modified-DH forward kinematics, geometric
   Jacobian, inverse kinematics and the datasheet limits (:data:`PANDA_LIMITS`).
-* :mod:`dkmp.robot.sim_panda` (needs MuJoCo): :func:`add_panda` adds the arm with a
+* :mod:`dkmp.sim.panda` (needs MuJoCo): :func:`add_panda` adds the arm with a
   laparoscopic grasper and a wrist force-torque sensor to an ``MjSpec`` scene; :class:`SimPanda`
   is its Cartesian tip controller, wrist wrench and health check.
 

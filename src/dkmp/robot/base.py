@@ -3,7 +3,7 @@
 A :class:`Robot` streams Cartesian targets of its tool tip at a fixed control rate, reports the
 tool pose and the wrist wrench with the time they were measured, holds safely on request, and
 says how it is.  Everything is in the robot's base frame, in metres, newtons and seconds.
-Implementations: :class:`dkmp.robot.simulated.SimulatedPanda` (the MuJoCo Panda of the
+Implementations: :class:`dkmp.sim.panda_robot.SimulatedPanda` (the MuJoCo Panda of the
 simulated scene) and :class:`dkmp.robot.franka.FrankaRobot` (a real Franka arm through
 franky-control).  No code outside the implementations knows which one it talks to.
 """

@@ -19,7 +19,7 @@ import numpy as np
 
 from dkmp.errors import InputError
 from dkmp.frames import quaternion_matrix
-from dkmp.robot import panda_kinematics as pk
+from dkmp.robot import kinematics as pk
 from dkmp.robot.base import Robot, RobotError, RobotHealth, WrenchReading
 
 #: A wrench source: returns (force (3,), torque (3,), stamp in seconds of ``time.monotonic``),

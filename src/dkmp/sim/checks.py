@@ -20,8 +20,8 @@ from collections.abc import Sequence
 import numpy as np
 
 from dkmp.data import Demonstration, read_dataset
-from dkmp.evaluation import DirectionRule
 from dkmp.landmarks import LANDMARK_NAMES
+from dkmp.model.metrics import DirectionRule
 
 GRASP = LANDMARK_NAMES.index("grasp")
 MM = 1000.0

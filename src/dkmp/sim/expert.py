@@ -9,7 +9,7 @@ only a little in the middle third (away from the side of the middle third the po
 The lateral pull grows with how far out the next point lies.
 
 The retraction is force limited as in the paper (Sec. III.E), by the same executor that runs
-the predicted retractions (:meth:`dkmp.execution.executor.Executor.run`): the expert plans the
+the predicted retractions (:meth:`dkmp.robot.control.executor.Executor.run`): the expert plans the
 next target every control period (two physics steps) and the executor streams it, stops when
 the wrist force reaches the scenario's force limit (:func:`dkmp.scenario.force_limit`), and
 stops in a safe hold on any fault (a force spike of the contact model, say: the episode then
@@ -262,7 +262,7 @@ def _correction(
 
 
 class _ExpertGuide:
-    """The expert's plan as a :class:`dkmp.execution.executor.Guide`: one target per control
+    """The expert's plan as a :class:`dkmp.robot.control.executor.Guide`: one target per control
     period; steers at the recording samples; ends when the tension it aims at is reached with
     the rule met, or at ``max_length`` (the force limit itself is the executor's stop)."""
 
@@ -342,7 +342,7 @@ _LATERAL_AXIS = np.array([1.0, 0.0, 0.0])
 def retract(scene: Scene, plan: RetractionPlan, cfg: ExpertConfig = ExpertConfig()) -> Retraction:
     """Perform one retraction on ``scene`` (grasping, at rest) and record it.
 
-    The expert plans; the force-limited executor (:meth:`dkmp.execution.executor.Executor.run`)
+    The expert plans; the force-limited executor (:meth:`dkmp.robot.control.executor.Executor.run`)
     pulls, with the scene's tool as the robot (:class:`dkmp.sim.scene_robot.SceneRobot`), the
     plan's force limit and the demonstrator's speed limit, and the confirm given by the
     demonstrator's own hand (an auto trigger).  After the stop the tool holds while the tissue
@@ -362,8 +362,8 @@ def retract(scene: Scene, plan: RetractionPlan, cfg: ExpertConfig = ExpertConfig
     safe hold like a limit stop; the recording then says so (``Retraction.fault``) and the
     episode redoes the retraction.
     """
-    from dkmp.execution.executor import Executor
-    from dkmp.execution.trigger import AutoTrigger
+    from dkmp.robot.control.executor import Executor
+    from dkmp.robot.control.trigger import AutoTrigger
     from dkmp.scenario import SafetyConfig
     from dkmp.sim.scene_robot import SceneRobot
 

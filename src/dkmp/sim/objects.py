@@ -1,23 +1,21 @@
 """Names, object ids and sizes shared by the scene builder, the camera and the landmark tools.
 
 This module depends on nothing else in :mod:`dkmp.sim`, so the camera, the builder and the
-recovery code can all import it without importing each other.
+recovery code can all import it without importing each other.  The segmentation's object ids
+and the tools' radii are the perception layer's (:mod:`dkmp.perception.objects`: the landmark
+proposal reads them too); they are imported here for the simulator.
 """
 
 from __future__ import annotations
 
-#: Object ids written into the per-pixel segmentation (:func:`dkmp.sim.camera.render`).
-OBJECT_IDS: dict[str, int] = {
-    "background": 0,
-    "tray": 1,
-    "liver": 2,
-    "gallbladder": 3,
-    "dissection_line": 4,
-    "grasper": 5,
-    "grasper_tip": 6,
-    "instrument": 7,
-    "instrument_tip": 8,
-}
+from dkmp.perception.objects import (  # noqa: F401 (the simulator's names for them)
+    GRASPER_COLLISION_RADIUS,
+    GRASPER_TIP_RADIUS,
+    INSTRUMENT_TIP_RADIUS,
+    LINE_RADIUS,
+    OBJECT_IDS,
+    SHAFT_RADIUS,
+)
 
 #: Body of the default tool's tip (the grasp constraints tie the tissue to it).
 GRASPER_TIP_BODY = "grasper_tip"
@@ -36,13 +34,6 @@ INSTRUMENT_BODY = "instrument"
 #: The camera's name in the model.
 CAMERA_NAME = "zed2"
 
-#: Radii (m): visual tip of the grasper's jaws, the collision sphere at the grasp point, the
-#: instrument's tip, the 5 mm laparoscopic shafts, the dissection-line band.
-GRASPER_TIP_RADIUS = 0.003
-GRASPER_COLLISION_RADIUS = 0.001
-INSTRUMENT_TIP_RADIUS = 0.0024
-SHAFT_RADIUS = 0.0025
-LINE_RADIUS = 0.0012
 #: Shaft length (m) drawn above each tip.
 SHAFT_LENGTH = 0.14
 #: Shaft directions from the tip (unit vectors are taken): the grasper is held from the +x side

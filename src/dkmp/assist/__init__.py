@@ -1,0 +1,1 @@
+"""The assistance: one assisted surgery, simulated trials, the rating, teleoperation."""

@@ -1,0 +1,7 @@
+"""``python -m dkmp.cli``: the ``dkmp`` command."""
+
+import sys
+
+from dkmp.cli import main
+
+sys.exit(main())

@@ -1,0 +1,1 @@
+"""The paper's experiments: Table I over repetitions, studies, baselines, plots."""

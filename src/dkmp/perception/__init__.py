@@ -1,0 +1,1 @@
+"""What the scene shows: proposing the five landmarks from the point cloud."""

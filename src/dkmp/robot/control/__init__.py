@@ -1,0 +1,1 @@
+"""The safety core: the force-limited executor, the confirm triggers, the outcome record."""
