@@ -307,13 +307,13 @@ def _torch_forward(policy: DKMPPolicy, batch: np.ndarray):
 
 def _network_floor(policy: DKMPPolicy, n: int) -> tuple[float, float, float]:
     """The endpoint network's float32 matrix products for ``n`` scenes, timed alone as the
-    prediction runs them (blocks of ``_CHUNK`` rows, written into the first columns of a
+    prediction runs them (blocks of ``BATCH_ROWS`` rows, written into the first columns of a
     buffer), their rate in GFLOP/s, and the rate of a large sgemm on this core: what no batched
     prediction with this network can go below here."""
-    from dkmp.model.policy import _CHUNK
+    from dkmp.model.endpoint import BATCH_ROWS
 
     net = policy._fast_net
-    rows = min(n, _CHUNK)
+    rows = min(n, BATCH_ROWS)
     x = np.ones((n, net.layers[0].shape[0]), np.float32)
     buffers = np.ones((2, rows, net.head.shape[0]), np.float32)
 

@@ -218,8 +218,8 @@ def plain_bound(policy, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def folded_bound(policy, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The same function as :func:`plain_bound`, evaluated as the prediction path does (the
     standardizers folded into the first and last layers, the biases as weights of a constant
-    unit: ``dkmp.model.policy._FoldedNetwork``); the bound holds for its batch and one-scene paths
-    alike."""
+    unit: ``dkmp.model.endpoint.FoldedNetwork``); the bound holds for its batch and one-scene
+    paths alike."""
     fast = policy._fast_net
     net = policy.net
     s = np.asarray(policy.x_scaler.std, np.float64)

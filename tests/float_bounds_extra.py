@@ -16,7 +16,7 @@ import float_bounds as fb
 import numpy as np
 from float_bounds import U32, U64, gamma
 
-# -- conditioning (dkmp.model.promp) --------------------------------------------------------------
+# -- conditioning (dkmp.model.promp.model) --------------------------------------------------------
 
 
 def conditioner_mean_slack(cond, values: np.ndarray, phases: np.ndarray) -> np.ndarray:
@@ -408,7 +408,7 @@ def ig_bounds(net, x_scaler, y_scaler, x: np.ndarray, baseline: np.ndarray) -> I
     return IGBounds(jacobian, switches, walk, completeness, n_p)
 
 
-# -- EM (dkmp.model.promp) -----------------------------------------------------------------------
+# -- EM (dkmp.model.promp.em) --------------------------------------------------------------------
 
 
 def em_drift(fit, phases: list[np.ndarray] | None = None, steps: int | None = None) -> float:
@@ -416,8 +416,8 @@ def em_drift(fit, phases: list[np.ndarray] | None = None, steps: int | None = No
     of ``steps`` EM steps (default ``fit.n_iter_``) of the same data, with other rounding:
     ``2 · steps · γ_K · (κ(ΦᵀΦ) + κ(Σ_w))``.
 
-    Each step of either path (:func:`dkmp.model.promp._em_grouped` solves with the Gram matrices and
-    inverts the weight covariance; ``_WhitenedEM`` multiplies by the Gram's Cholesky factor
+    Each step of either path (:func:`dkmp.model.promp.em._em_grouped` solves with the Gram matrices
+    and inverts the weight covariance; ``_WhitenedEM`` multiplies by the Gram's Cholesky factor
     and its inverse) perturbs the iterate by at most ``γ_K κ`` of its size, ``κ`` the
     condition number of the matrices it inverts.  An estimate, not a bound: it assumes that
     EM's map does not amplify an earlier step's perturbation (near its fixed point it

@@ -69,6 +69,9 @@ def test_train_evaluate_predict(trained, capsys):
     assert pred["in_distribution"]["score"] <= pred["in_distribution"]["threshold"]
     assert "average training scene" in pred["attribution"]["sentence"]
     assert pred["endpoint_region_radius"] > 0
+    # A radius is read with its level and its calibration.
+    assert pred["endpoint_region_coverage"] == 0.9
+    assert pred["endpoint_region_method"].startswith("split-conformal on the validation split")
 
 
 def test_predict_refuses_a_scene_outside_the_envelope(trained, capsys):

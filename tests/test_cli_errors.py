@@ -214,7 +214,10 @@ PREDICT = [
     case("predict --model {w}/model-null-basis --landmarks {w}/lm.json", 1, "--model"),
     case("predict --model {w}/model-huge-steps --landmarks {w}/lm.json", 1, "--model"),
     case("predict --model {w}/model-truncated --landmarks {w}/lm.json", 1, "--model"),
-    case("predict --model {w}/model-binary-curve --landmarks {w}/lm.json", 0),
+    # The curve is only for plots: the model loads, and the file is named (one line).
+    case(
+        "predict --model {w}/model-binary-curve --landmarks {w}/lm.json", 0, "training_curve.json"
+    ),
 ]
 
 DEMO = [

@@ -403,16 +403,16 @@ def _one_sampling_demos(rng, n_demos, t_len=60, n_dims=3):
 def test_whitened_em_equals_grouped_em(monkeypatch, n_demos, n_dims, max_iter):
     """One sampling takes the whitened EM path; without acceleration its iterates are those of
     the general, grouped path (forced here by refusing the whitening) to rounding."""
-    import dkmp.model.promp as promp_module
+    import dkmp.model.promp.em as em_module
 
     rng = np.random.default_rng(20 + n_demos)
     trajs, times = _one_sampling_demos(rng, n_demos, n_dims=n_dims)
     fast = ProMP(n_dims=n_dims, max_iter=max_iter, acceleration=None).fit(trajs, times)
     assert fast.n_groups_ == 1
     calls = []
-    real = promp_module._em_grouped
-    monkeypatch.setattr(promp_module, "_whitening", lambda gram: None)
-    monkeypatch.setattr(promp_module, "_em_grouped", lambda *a: calls.append(1) or real(*a))
+    real = em_module._em_grouped
+    monkeypatch.setattr(em_module, "_whitening", lambda gram: None)
+    monkeypatch.setattr(em_module, "_em_grouped", lambda *a: calls.append(1) or real(*a))
     general = ProMP(n_dims=n_dims, max_iter=max_iter).fit(trajs, times)
     assert calls == [1]
     # The two paths' iterates drift apart by their rounding (tests/float_bounds_extra.py:
@@ -436,7 +436,7 @@ def test_whitened_em_equals_grouped_em(monkeypatch, n_demos, n_dims, max_iter):
 def test_whitening_refuses_singular_or_ill_conditioned_gram():
     """Fewer samples than basis functions give a singular Gram matrix: the fit takes the
     grouped path, which needs no inverse of it, and still fits."""
-    from dkmp.model.promp import _whitening
+    from dkmp.model.promp.em import _whitening
 
     basis = NormalizedGaussianBasis(10)
     assert _whitening(basis(np.linspace(0, 1, 100)).T @ basis(np.linspace(0, 1, 100))) is not None
@@ -510,7 +510,7 @@ def _toy_evaluate(target: np.ndarray, rate: float, valid=lambda x: True):
 
 
 def test_squarem_extrapolates_a_slow_fixed_point_iteration():
-    from dkmp.model.promp import _plain_em, _squarem
+    from dkmp.model.promp.em import _plain_em, _squarem
 
     target = np.array([1.0, -2.0])
     evaluate, calls = _toy_evaluate(target, 0.95)
@@ -528,7 +528,7 @@ def test_squarem_falls_back_to_em_where_extrapolation_leaves_the_valid_region():
     """An extrapolated point outside the parameters' domain (a covariance that is not
     positive definite, a negative noise) is rejected, not raised: the cycle keeps plain EM.
     Here the first three extrapolations are declared invalid."""
-    from dkmp.model.promp import _squarem
+    from dkmp.model.promp.em import _squarem
 
     target, rate = np.array([1.0, -2.0]), 0.95
     produced = [np.zeros(2)]  # the start and every F(x): the points plain EM visits
@@ -552,7 +552,7 @@ def test_squarem_falls_back_to_em_where_extrapolation_leaves_the_valid_region():
 
 @pytest.mark.parametrize("max_iter", [1, 2, 3, 4, 7])
 def test_squarem_spends_exactly_max_iter_steps_when_not_converging(max_iter):
-    from dkmp.model.promp import _squarem
+    from dkmp.model.promp.em import _squarem
 
     evaluate, calls = _toy_evaluate(np.array([5.0, 1.0]), 0.999)
     _, objective, converged, steps, _ = _squarem(evaluate, (np.zeros(2),), 1.0, max_iter, 0.0)

@@ -255,7 +255,7 @@ def test_workers_give_the_same_numbers(tmp_path):
 
 
 def test_verdict_uses_two_standard_errors():
-    from dkmp.experiments.reproduce import _verdict
+    from dkmp.experiments.reproduce.report import _verdict
 
     assert _verdict(10.0, 5.0, 11.0, 5.0, 36) == "comparable"  # 2 SE = 2.36 mm
     assert _verdict(10.0, 5.0, 14.0, 5.0, 36) == "DKMP better"

@@ -64,6 +64,7 @@ def test_policy_band_is_calibrated(trained_policy, toy_phantom):
     np.testing.assert_allclose(pred.std[:, -1].min(axis=1), pred.endpoint_std, rtol=0.1)
     d = trained_policy.predict(pts[0]).to_dict()
     assert d["endpoint_region_radius"] > 0.001
+    assert d["endpoint_region_coverage"] == trained_policy.calibration.coverage
 
 
 def test_gaussian_std_is_the_radius_over_the_chi3_root():

@@ -11,9 +11,8 @@ def close_pool(pool: Pool) -> None:
     A ``with Pool(...)`` block ends in ``terminate()``, which kills the idle workers while one of
     them may hold a lock of the pool's task queue.  With the ``spawn`` context that now and then
     left the lock's named semaphore to the resource tracker, which warned at exit about "leaked
-    semaphore objects" (2 of 7 ``dkmp reproduce`` runs before pools ended this way).  Called
-    as the last statement of the block on success; after an error the block still terminates
-    the pool.
+    semaphore objects" (how often: docs/performance.md).  Called as the last statement of the
+    block on success; after an error the block still terminates the pool.
     """
     pool.close()
     pool.join()

@@ -409,24 +409,20 @@ def combine_landmarks(proposal: Any, clicked: np.ndarray) -> tuple[np.ndarray, l
     -------
     landmarks : ndarray, shape (5, 3)
     proposed : list of str
-        The landmarks taken from the proposal (the others were clicked).  When the combined
-        set fails :func:`dkmp.landmarks.validate_landmarks` (as the GUI would refuse it), the
-        surgeon's five clicks and an empty list.
+        The landmarks taken from the proposal (the others were clicked).  When the proposal
+        refuses the combined set (:func:`dkmp.perception.proposal.decide`: it fails
+        :func:`dkmp.landmarks.validate_landmarks`), the surgeon's five clicks and an empty list.
     """
-    from dkmp.landmarks import LANDMARK_NAMES, validate_landmarks
+    from dkmp.landmarks import LANDMARK_NAMES
+    from dkmp.perception.proposal import decide
 
-    low = set(proposal.low_confidence())
-    out = np.asarray(clicked, float).copy()
-    proposed = []
-    for k, p in enumerate(proposal.landmarks):
-        if p.name not in low:
-            out[k] = p.position
-            proposed.append(p.name)
-    try:
-        validate_landmarks(out)
-    except InputError:
-        return np.asarray(clicked, float).copy(), []
-    return out, [n for n in LANDMARK_NAMES if n in proposed]
+    clicked = np.asarray(clicked, float)
+    left = set(proposal.low_confidence())
+    clicks = {n: clicked[k] for k, n in enumerate(LANDMARK_NAMES) if n in left}
+    decision = decide(proposal, clicks)
+    if decision.refused:
+        return clicked.copy(), []
+    return decision.landmarks.as_array(), list(decision.proposed)
 
 
 def _one_retraction(

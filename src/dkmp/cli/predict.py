@@ -114,31 +114,22 @@ def cmd_predict(args: argparse.Namespace) -> int:
     outputs = [Output("--out", args.out)] if args.out else []
     proposal = None
     if args.propose:
+        from dkmp.perception.proposal import decide
+
         option = "--scene" if args.scene is not None else "--cloud"
         scene = require_input(option, args.scene if args.scene is not None else args.cloud)
         prepare(args, {"--model": model, option: scene}, outputs)
         proposal = _proposed_landmarks(args, scene)
         print(proposal.table(), file=sys.stderr)
-        low = proposal.low_confidence()
-        missing = [p.name for p in proposal.landmarks if p.position is None]
-        reason = None
-        if missing:
-            reason = f"no position proposed for {', '.join(missing)}"
-        elif low and not args.accept_low_confidence:
-            reason = (
-                f"confidence below {proposal.threshold:.2f} for {', '.join(low)} "
-                "(--accept-low-confidence predicts anyway)"
-            )
-        if reason is None:
-            try:
-                landmarks = proposal.as_landmarks()
-            except InputError as exc:
-                reason = f"the proposed landmarks are not valid ({exc})"
-        if reason is None and low:
+        decision = decide(proposal, accept_low_confidence=args.accept_low_confidence)
+        reason = decision.refusal
+        if decision.cause == "low confidence":
+            reason = f"{reason} (--accept-low-confidence predicts anyway)"
+        if reason is None and decision.left:
             say(
                 args,
-                f"warning: predicting with {', '.join(low)} below the confidence threshold "
-                f"{proposal.threshold:.2f} (--accept-low-confidence)",
+                f"warning: predicting with {', '.join(decision.left)} below the confidence "
+                f"threshold {proposal.threshold:.2f} (--accept-low-confidence)",
             )
         if reason is not None:
             print(
@@ -153,6 +144,7 @@ def cmd_predict(args: argparse.Namespace) -> int:
                 json.dump(result, sys.stdout)
                 sys.stdout.write("\n")
             return EXIT_OOD
+        landmarks = decision.landmarks
         landmarks_option, landmarks_file = option, scene
     else:
         landmarks_file = require_input("--landmarks", args.landmarks, "readable")

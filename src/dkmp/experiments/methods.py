@@ -39,10 +39,9 @@ def default_deepmp_config():
     """DeepMP as the evaluations train it within their time budget on two CPU cores.
 
     96 × 96 pixels of the image's region of interest instead of the paper's 256 × 256 image,
-    and at most 30 autoencoder epochs: at 128 px the autoencoder alone takes about 70 s per
-    scenario on two cores, at 96 px about 30 s.  On the simulated ex vivo set, 96 px (crop)
-    gave 11.1 mm endpoint error and 128 px 12.3 mm, so the smaller image cost no accuracy
-    there; without a crop DeepMP cannot see the instrument tip and only learns the mean.
+    and at most 30 autoencoder epochs: the smaller image more than halves the autoencoder's
+    time and cost no accuracy on the simulated ex vivo set; without the crop DeepMP cannot see
+    the instrument tip (the measurements: docs/performance.md).
     """
     from dkmp.experiments.baselines import DeepMPConfig
 

@@ -146,8 +146,9 @@ class NumpyEndpointNet:
     """The endpoint network ``g_θ`` in numpy: the one copy of its weights, and its forward pass.
 
     ``h1 = B1(x)``, ``h2 = B2(h1) + h1``, ``y = W h2 + b`` with ``B1``, ``B2`` blocks of
-    ``layers_per_block`` ReLU layers (paper Sec. II.B).  Torch spends tens of microseconds per
-    call in dispatch; the same float32 arithmetic in numpy on arrays this small takes a few.
+    ``layers_per_block`` ReLU layers (paper Sec. II.B).  On arrays this small torch's per-call
+    dispatch would cost more than the arithmetic; the same float32 arithmetic in numpy costs a
+    fraction of it (docs/performance.md).
     Results equal the torch forward pass (:mod:`dkmp.model.endpoint_train`) to float32 rounding.
 
     Parameters
@@ -228,3 +229,148 @@ def layer_names(config: EndpointNetConfig) -> list[str]:
 def _shapes(config: EndpointNetConfig) -> list[tuple[int, int]]:
     w, n = config.width, config.layers_per_block
     return [(w, config.n_inputs)] + [(w, w)] * (2 * n - 1) + [(config.n_outputs, w)]
+
+
+# ---------------------------------------------------------------------------------------------
+# The network as the prediction path evaluates it
+
+#: Rows of a batch pushed through :class:`FoldedNetwork` at once, so that its activations stay
+#: in the cache from layer to layer.
+BATCH_ROWS = 512
+
+
+@dataclass(frozen=True, eq=False)
+class FoldedNetwork:
+    """The endpoint network rearranged for speed, computing the same function
+    ``g(x) = ŷ⁻¹(net(x̂(x)))`` with one matrix product and one ReLU per layer.
+
+    * The standardizers are folded into the first and last layers: ``x̂(x) = (x − m) / s``
+      makes the first layer ``x (W₁ᵀ / s) + (b₁ − (m / s) W₁ᵀ)``, and ``ŷ⁻¹(y) = y s' + m'``
+      the head ``h (W_hᵀ s') + (b_h s' + m')``.
+    * The biases ride in the products: the input gets a constant 1 appended, every layer an
+      extra unit that copies it (weight 1 from the constant, 0 from the rest; ReLU(1) = 1),
+      and each layer's bias becomes the row of weights from that unit.  After the skip
+      connection the constant unit holds 2, so the head's bias row is halved (exact in binary).
+
+    For one scene this halves the number of numpy operations, which are most of its cost.  A
+    batch is bound by the products instead (``N × 129 × 128`` multiply-adds per layer): it goes
+    through in blocks of :data:`BATCH_ROWS` rows, each layer writing its 128 units into the first
+    columns of a buffer whose last column holds the constant (an output width that is a multiple
+    of the sgemm kernel's width, 128, runs faster than 129: docs/performance.md), and the buffers
+    are reused from block to block and layer to layer so the activations stay in the cache.
+
+    Built by :meth:`build` from the network and its standardizers; the policy
+    (:class:`dkmp.model.policy.DKMPPolicy`) keeps one for its prediction path.
+
+    Attributes
+    ----------
+    layers : tuple of ndarray, float32
+        ``(n_inputs + 1, width + 1)``, then ``(width + 1, width + 1)``: each layer's weights
+        with its bias as the last row and the constant unit as the last column.
+    head : ndarray, shape (width + 1, n_outputs), float32
+        The output layer with the target standardizer folded in, its bias row halved.
+    skip_after : int
+        Index of the layer whose output the skip connection adds.
+    """
+
+    layers: tuple[np.ndarray, ...]
+    head: np.ndarray
+    skip_after: int
+
+    def __post_init__(self) -> None:
+        # The same weights without the constant unit's column, as views, for the batches.
+        object.__setattr__(self, "_narrow", tuple(w[:, :-1] for w in self.layers))
+        object.__setattr__(self, "_block1", self.layers[: self.skip_after + 1])
+        object.__setattr__(self, "_block2", self.layers[self.skip_after + 1 :])
+        # ReLU's bound for one scene as an array: numpy's maximum of two arrays is faster than
+        # against a scalar (docs/performance.md; only ever read).
+        zeros = np.zeros(self.head.shape[0], dtype=np.float32)
+        zeros.setflags(write=False)
+        object.__setattr__(self, "_zeros", zeros)
+
+    @classmethod
+    def build(
+        cls, net: NumpyEndpointNet, x_scaler: Standardizer, y_scaler: Standardizer
+    ) -> FoldedNetwork:
+        w1 = net.weights_t[0].astype(np.float64) / np.asarray(x_scaler.std)[:, None]
+        b1 = net.biases[0] - np.asarray(x_scaler.mean) @ w1
+        weights = [w1] + [w.astype(np.float64) for w in net.weights_t[1:-1]]
+        biases = [b1] + [b.astype(np.float64) for b in net.biases[1:-1]]
+        layers = []
+        for w, b in zip(weights, biases):
+            aug = np.zeros((w.shape[0] + 1, w.shape[1] + 1))
+            aug[:-1, :-1], aug[-1, :-1], aug[-1, -1] = w, b, 1.0
+            aug = aug.astype(np.float32)
+            aug.setflags(write=False)
+            layers.append(aug)
+        y_std = np.asarray(y_scaler.std, dtype=np.float64)
+        head = np.vstack(
+            [
+                net.weights_t[-1].astype(np.float64) * y_std,
+                0.5 * (net.biases[-1].astype(np.float64) * y_std + np.asarray(y_scaler.mean)),
+            ]
+        ).astype(np.float32)
+        head.setflags(write=False)
+        return cls(tuple(layers), head, net.config.layers_per_block - 1)
+
+    def __call__(self, x: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """Features (N, n_inputs) → endpoints in the model frame (N, n_outputs), float64.
+
+        Parameters
+        ----------
+        x : ndarray, shape (N, n_inputs)
+        out : ndarray, shape (N, n_outputs), float64, optional
+            Where to write the endpoints (may be a view with rows of any stride).
+
+        Returns
+        -------
+        ndarray, shape (N, n_outputs)
+            ``out`` when given.
+        """
+        n = x.shape[0]
+        if out is None:
+            out = np.empty((n, self.head.shape[1]))
+        if n == 1:
+            out[0] = self.one(x[0])
+            return out
+        x_aug = np.empty((n, x.shape[1] + 1), dtype=np.float32)
+        x_aug[:, :-1] = x
+        x_aug[:, -1] = 1.0
+        rows = max(1, min(n, BATCH_ROWS))
+        # Three buffers (C, width + 1) with the constant in the last column: two take turns
+        # as input and output, the third keeps the skip connection's block output.  A fourth
+        # holds zeros: numpy's maximum of two arrays runs faster than against a scalar
+        # (docs/performance.md).
+        width = self.head.shape[0]
+        buffers = np.empty((4, rows, width), dtype=np.float32)
+        buffers[:3, :, -1] = 1.0
+        buffers[3] = 0.0
+        turns, skip, zeros = (buffers[0], buffers[1]), buffers[2], buffers[3]
+        for i in range(0, n, rows):
+            h = x_aug[i : i + rows]
+            m = h.shape[0]
+            for k, w in enumerate(self._narrow):
+                o = skip[:m] if k == self.skip_after else turns[k % 2][:m]
+                np.matmul(h, w, out=o[:, :-1])
+                np.maximum(o, zeros[:m], out=o)
+                h = o
+            h += skip[:m]  # the constant unit now holds 2, as the head expects
+            out[i : i + m] = h @ self.head
+            h[:, -1] = 1.0  # that buffer's constant, for the next block
+        return out
+
+    def one(self, x: np.ndarray) -> np.ndarray:
+        """One scene, features (n_inputs,) → (n_outputs,) float32: vectors, fewest calls."""
+        h = np.empty(x.shape[0] + 1, dtype=np.float32)
+        h[:-1] = x
+        h[-1] = 1.0
+        zeros = self._zeros
+        for w in self._block1:
+            h = np.dot(h, w)
+            np.maximum(h, zeros, out=h)
+        skip = h
+        for w in self._block2:
+            h = np.dot(h, w)
+            np.maximum(h, zeros, out=h)
+        h += skip  # ``skip`` is never written to again: h is a fresh array after the block
+        return np.dot(h, self.head)

@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import warnings
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -31,6 +32,7 @@ from dkmp.landmarks import (
 from dkmp.model.attribution import Attribution, integrated_gradients
 from dkmp.model.endpoint import (
     EndpointNetConfig,
+    FoldedNetwork,
     NumpyEndpointNet,
     Standardizer,
     TrainingConfig,
@@ -53,6 +55,12 @@ _ONE.setflags(write=False)
 _ENDS = np.array([0.0, 1.0])
 _ENDS.setflags(write=False)
 
+#: What :meth:`DKMPPolicy._ends` gives a prediction: origin, start and endpoint ([N,] 3), and the
+#: endpoint's standard deviation and region radius ((N,) or float).
+_Ends = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | float, np.ndarray | float]
+
+#: How the endpoint region is calibrated (stated beside its radius and coverage).
+REGION_METHOD = "split-conformal on the validation split (dkmp.model.uncertainty)"
 MODEL_KIND = "dkmp-policy"
 #: Version 2: the ProMP's priors are relative to the data (``prior_weight_scale``).
 MODEL_VERSION = 2
@@ -200,7 +208,11 @@ class Prediction:
         envelope (see :meth:`DKMPPolicy.predict`).
     endpoint_radius : float or ndarray, shape (N,)
         Radius (m) of the calibrated region around the endpoint that holds the true endpoint
-        with probability ``coverage`` for in-distribution scenes (:mod:`dkmp.model.uncertainty`).
+        with probability ``endpoint_coverage`` for in-distribution scenes
+        (:mod:`dkmp.model.uncertainty`).
+    endpoint_coverage : float
+        That probability (the region's calibration level, e.g. 0.9): split-conformal on the
+        validation split.
     conditioner : ProMPConditioner
         The conditioning at phases (0, 1) with the policy's start and end uncertainties.
     conditioned_end_std : float
@@ -216,6 +228,7 @@ class Prediction:
     judgement: Judgement
     endpoint_std: float | np.ndarray
     endpoint_radius: float | np.ndarray
+    endpoint_coverage: float
     conditioner: ProMPConditioner
     conditioned_end_std: float
 
@@ -298,6 +311,9 @@ class Prediction:
             "endpoint": self.endpoint.tolist(),
             "endpoint_std": np.asarray(self.endpoint_std).tolist(),
             "endpoint_region_radius": np.asarray(self.endpoint_radius).tolist(),
+            # A radius is read with its level and how it was calibrated.
+            "endpoint_region_coverage": self.endpoint_coverage,
+            "endpoint_region_method": REGION_METHOD,
             "features": {
                 name: self.features[..., k, :].tolist() for k, name in enumerate(FEATURE_NAMES)
             },
@@ -526,7 +542,7 @@ class DKMPPolicy:
         # that is not finite itself gets a bound nothing passes: every mean is then tested.
         c = float(np.abs(self._mean_map).sum(axis=0).max())
         self._finite_inputs = min(1e300 / c, 1e150) ** 2 if math.isfinite(c) and c > 0 else -1.0
-        self._fast_net = _FoldedNetwork.build(self.net, self.x_scaler, self.y_scaler)
+        self._fast_net = FoldedNetwork.build(self.net, self.x_scaler, self.y_scaler)
 
     def predict_endpoint(self, landmarks: Landmarks | np.ndarray) -> np.ndarray:
         """Endpoint ``p_end = g_θ(f)`` for (5, 3) or (N, 5, 3) landmarks → (3,) or (N, 3)."""
@@ -574,67 +590,39 @@ class DKMPPolicy:
         default_steps = n_steps is None or n_steps == self.config.n_steps
         single = scenes.points.ndim == 2
         x = scenes.features.reshape(-1, 21)  # a view, rows of the check's product
-        grasp = scenes.grasp.reshape(-1, 3)  # a new array, not the caller's landmarks
         judgement = self.envelope.judge(x)
         if single and default_steps and judgement.all_inside:
             return self._predict_one(scenes.features, scenes.grasp, judgement)
+        grasp = scenes.grasp.reshape(-1, 3)  # a new array, not the caller's landmarks
         # u = [e, g, 1] per scene, the input of the affine mean map (``_prepare``): the network
         # writes the endpoint e (model frame) straight into its first three columns.
         inputs = np.empty((x.shape[0], 7))
         end = self._fast_net(x, out=inputs[:, :3])
         inputs[:, 3:6] = grasp
         inputs[:, 6] = 1.0
-        if self.config.frame == "grasp":  # the model frame's origin; grasp − grasp is zero
-            origin, start = grasp, np.zeros_like(grasp)
-        else:
-            origin = np.zeros_like(grasp)
-            start = grasp - origin
         # Everything that reads the batch's small arrays comes before the mean trajectories,
         # whose 2.4 MB (a thousand scenes) push them out of the cache.
-        radius = self.calibration.radius(judgement.scores)
-        calibrated = np.maximum(
-            self.config.end_std, self.calibration.gaussian_std_of_radius(radius)
-        )
-        if judgement.all_inside:
-            end_std = calibrated
-        else:
-            # Thresholds beyond the envelope, at least one for a failed check: zero inside it
-            # (a score within the threshold has no excess), so only the outside is widened.
-            widen = np.maximum(judgement.excess, judgement.failed.any(axis=1))
-            step = end - start
-            end_std = calibrated + widen * np.sqrt(np.einsum("nk,nk->n", step, step))
-        endpoint = end + origin
+        ends = self._ends(end, grasp, judgement, judgement.scores)
         if default_steps:
             z = self._default_phases
             mean = self._affine_mean(inputs).reshape(-1, z.size, 3)
         else:
+            origin, start = ends[:2]
             z = np.linspace(0.0, 1.0, n_steps)
             self._check_finite(end)  # before the conditioning refuses it with its own words
             mean = self._conditioner(np.stack([start, end], axis=1)).mean_trajectory(z)
             mean += origin[:, None, :]
             self._check_finite(mean)
-        if single:
-            mean, endpoint, origin, start = mean[0], endpoint[0], origin[0], start[0]
-        return Prediction(
-            phases=z,
-            mean=mean,
-            endpoint=endpoint,
-            features=scenes.features,
-            origin=origin,
-            start=start,
-            judgement=judgement,
-            endpoint_std=float(end_std[0]) if single else end_std,
-            endpoint_radius=float(radius[0]) if single else radius,
-            conditioner=self._conditioner,
-            conditioned_end_std=self.config.end_std,
-        )
+        if single:  # the batch of one without its batch dimension
+            mean, ends = mean[0], tuple(v[0] for v in ends)
+        return self._prediction(z, mean, scenes.features, judgement, ends)
 
     def _predict_one(
         self, features: np.ndarray, grasp: np.ndarray, judgement: Judgement
     ) -> Prediction:
         """:meth:`predict` for one scene inside the envelope at the default phases: the same
         numbers, with fewer numpy calls and plain floats where numpy's per-call cost would
-        dominate.
+        dominate (the network's one-scene path, no batch dimension, the score as a float).
 
         Parameters
         ----------
@@ -647,29 +635,83 @@ class DKMPPolicy:
         # (model frame) widened exactly to float64.
         u = np.concatenate((self._fast_net.one(features.reshape(-1)), grasp, _ONE))
         mean = self._affine_mean(u[None]).reshape(-1, 3)
-        end, grasp = u[:3], u[3:6]
-        score = judgement.scores.item()
-        calibration = self.calibration
-        end_std = self.config.end_std
-        radius = calibration.radius(score)
-        gaussian = calibration.gaussian_std_of_radius(radius)
-        if not gaussian <= end_std:  # np.maximum: the larger, NaN if either is
-            end_std = gaussian
-        if self.config.frame == "grasp":  # grasp − grasp: zero
-            origin, start, endpoint = grasp, np.zeros(3), end + grasp
+        ends = self._ends(u[:3], u[3:6], judgement, judgement.scores.item())
+        return self._prediction(self._default_phases, mean, features, judgement, ends)
+
+    def _ends(
+        self,
+        end: np.ndarray,
+        grasp: np.ndarray,
+        judgement: Judgement,
+        scores: np.ndarray | float,
+    ) -> _Ends:
+        """Where predictions start and end, and how far their endpoints are trusted: for one
+        scene or a batch, the one place these formulas are written.
+
+        The model frame's origin is the grasp point or zero (``DKMPConfig.frame``).  The
+        endpoint's spread is the calibrated one (:mod:`dkmp.model.uncertainty`), never below
+        ``end_std``; outside the envelope it grows by the predicted displacement
+        ``|p_end − p_grasp|`` per threshold-width beyond it, at least one for a failed
+        plausibility check (see :meth:`predict`).
+
+        Parameters
+        ----------
+        end : ndarray, shape (N, 3) or (3,)
+            The network's endpoints, model frame.
+        grasp : ndarray, shape (N, 3) or (3,)
+            The grasp points, world frame.
+        judgement : Judgement
+            Of the scenes; one scene (shape (3,)) must be inside the envelope.
+        scores : ndarray, shape (N,), or float
+            ``judgement.scores``; a float for one scene, whose arithmetic then needs no
+            arrays (the same numbers, fewer numpy calls).
+
+        Returns
+        -------
+        origin, start, endpoint : ndarray, shape (N, 3) or (3,)
+            The model frame's origin (world), the start in the model frame, and the endpoint
+            in the world.
+        endpoint_std, endpoint_radius : ndarray, shape (N,), or float
+        """
+        if self.config.frame == "grasp":  # the model frame's origin; grasp − grasp is zero
+            origin, start = grasp, np.zeros(grasp.shape)
         else:
-            origin = np.zeros(3)
-            start, endpoint = grasp - origin, end + origin
+            origin = np.zeros(grasp.shape)
+            start = grasp - origin
+        calibration = self.calibration
+        radius = calibration.radius(scores)
+        end_std = np.maximum(self.config.end_std, calibration.gaussian_std_of_radius(radius))
+        if not judgement.all_inside:
+            # Thresholds beyond the envelope, at least one for a failed check: zero inside it
+            # (a score within the threshold has no excess), so only the outside is widened.
+            widen = np.maximum(judgement.excess, judgement.failed.any(axis=1))
+            step = end - start
+            end_std = end_std + widen * np.sqrt(np.einsum("nk,nk->n", step, step))
+        return origin, start, end + origin, end_std, radius
+
+    def _prediction(
+        self,
+        phases: np.ndarray,
+        mean: np.ndarray,
+        features: np.ndarray,
+        judgement: Judgement,
+        ends: _Ends,
+    ) -> Prediction:
+        """The :class:`Prediction` of one scene (arrays without the batch dimension, the
+        spreads as floats) or of a batch, from :meth:`_ends` and the mean trajectories."""
+        origin, start, endpoint, end_std, radius = ends
+        single = endpoint.ndim == 1
         return Prediction(
-            phases=self._default_phases,
+            phases=phases,
             mean=mean,
             endpoint=endpoint,
             features=features,
             origin=origin,
             start=start,
             judgement=judgement,
-            endpoint_std=end_std,
-            endpoint_radius=radius,
+            endpoint_std=float(end_std) if single else end_std,
+            endpoint_radius=float(radius) if single else radius,
+            endpoint_coverage=float(self.calibration.coverage),
             conditioner=self._conditioner,
             conditioned_end_std=self.config.end_std,
         )
@@ -840,7 +882,14 @@ class DKMPPolicy:
             try:
                 with open(curve) as f:
                     policy.history = TrainingHistory(**json.loads(f.read()))
-            except (json.JSONDecodeError, TypeError, UnicodeDecodeError):
+            except (json.JSONDecodeError, TypeError, UnicodeDecodeError) as exc:
+                # The curve is only for plots: the model loads, and the file is named once.
+                warnings.warn(
+                    f"{curve}: not a training curve ({type(exc).__name__}: {exc}); the model "
+                    "loads without it",
+                    RuntimeWarning,
+                    stacklevel=2,
+                )
                 policy.history = None
         return policy
 
@@ -864,133 +913,6 @@ def _training_module():
     return endpoint_train
 
 
-@dataclass(frozen=True, eq=False)
-class _FoldedNetwork:
-    """The endpoint network rearranged for speed, computing the same function
-    ``g(x) = ŷ⁻¹(net(x̂(x)))`` with one matrix product and one ReLU per layer.
-
-    * The standardizers are folded into the first and last layers: ``x̂(x) = (x − m) / s``
-      makes the first layer ``x (W₁ᵀ / s) + (b₁ − (m / s) W₁ᵀ)``, and ``ŷ⁻¹(y) = y s' + m'``
-      the head ``h (W_hᵀ s') + (b_h s' + m')``.
-    * The biases ride in the products: the input gets a constant 1 appended, every layer an
-      extra unit that copies it (weight 1 from the constant, 0 from the rest; ReLU(1) = 1),
-      and each layer's bias becomes the row of weights from that unit.  After the skip
-      connection the constant unit holds 2, so the head's bias row is halved (exact in binary).
-
-    For one scene this halves the number of numpy operations, which are most of its cost.  A
-    batch is bound by the products instead (``N × 129 × 128`` multiply-adds per layer): it goes
-    through in blocks of :data:`_CHUNK` rows, each layer writing its 128 units into the first
-    columns of a buffer whose last column holds the constant (single-thread sgemm of
-    1000 × 129 × 128 measured 131 GFLOP/s against 124 for × 129: 128 is a multiple of the
-    kernel's width), and the buffers are reused from block to block and layer to layer so the
-    activations stay in the cache.
-    """
-
-    layers: tuple[np.ndarray, ...]  # (n_inputs + 1, width + 1), then (width + 1, width + 1)
-    head: np.ndarray  # (width + 1, n_outputs)
-    skip_after: int  # index of the layer whose output the skip connection adds
-
-    def __post_init__(self) -> None:
-        # The same weights without the constant unit's column, as views, for the batches.
-        object.__setattr__(self, "_narrow", tuple(w[:, :-1] for w in self.layers))
-        object.__setattr__(self, "_block1", self.layers[: self.skip_after + 1])
-        object.__setattr__(self, "_block2", self.layers[self.skip_after + 1 :])
-        # ReLU's bound for one scene as an array: numpy's maximum of two arrays is about
-        # twice as fast as against a scalar (only ever read).
-        zeros = np.zeros(self.head.shape[0], dtype=np.float32)
-        zeros.setflags(write=False)
-        object.__setattr__(self, "_zeros", zeros)
-
-    @classmethod
-    def build(
-        cls, net: NumpyEndpointNet, x_scaler: Standardizer, y_scaler: Standardizer
-    ) -> _FoldedNetwork:
-        w1 = net.weights_t[0].astype(np.float64) / np.asarray(x_scaler.std)[:, None]
-        b1 = net.biases[0] - np.asarray(x_scaler.mean) @ w1
-        weights = [w1] + [w.astype(np.float64) for w in net.weights_t[1:-1]]
-        biases = [b1] + [b.astype(np.float64) for b in net.biases[1:-1]]
-        layers = []
-        for w, b in zip(weights, biases):
-            aug = np.zeros((w.shape[0] + 1, w.shape[1] + 1))
-            aug[:-1, :-1], aug[-1, :-1], aug[-1, -1] = w, b, 1.0
-            aug = aug.astype(np.float32)
-            aug.setflags(write=False)
-            layers.append(aug)
-        y_std = np.asarray(y_scaler.std, dtype=np.float64)
-        head = np.vstack(
-            [
-                net.weights_t[-1].astype(np.float64) * y_std,
-                0.5 * (net.biases[-1].astype(np.float64) * y_std + np.asarray(y_scaler.mean)),
-            ]
-        ).astype(np.float32)
-        head.setflags(write=False)
-        return cls(tuple(layers), head, net.config.layers_per_block - 1)
-
-    def __call__(self, x: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-        """Features (N, n_inputs) → endpoints in the model frame (N, n_outputs), float64.
-
-        Parameters
-        ----------
-        x : ndarray, shape (N, n_inputs)
-        out : ndarray, shape (N, n_outputs), float64, optional
-            Where to write the endpoints (may be a view with rows of any stride).
-
-        Returns
-        -------
-        ndarray, shape (N, n_outputs)
-            ``out`` when given.
-        """
-        n = x.shape[0]
-        if out is None:
-            out = np.empty((n, self.head.shape[1]))
-        if n == 1:
-            out[0] = self.one(x[0])
-            return out
-        x_aug = np.empty((n, x.shape[1] + 1), dtype=np.float32)
-        x_aug[:, :-1] = x
-        x_aug[:, -1] = 1.0
-        rows = max(1, min(n, _CHUNK))
-        # Three buffers (C, width + 1) with the constant in the last column: two take turns
-        # as input and output, the third keeps the skip connection's block output.  A fourth
-        # holds zeros: numpy's maximum of two arrays runs about twice as fast as against a
-        # scalar, and the ReLUs are a tenth of a batch's time.
-        width = self.head.shape[0]
-        buffers = np.empty((4, rows, width), dtype=np.float32)
-        buffers[:3, :, -1] = 1.0
-        buffers[3] = 0.0
-        turns, skip, zeros = (buffers[0], buffers[1]), buffers[2], buffers[3]
-        for i in range(0, n, rows):
-            h = x_aug[i : i + rows]
-            m = h.shape[0]
-            for k, w in enumerate(self._narrow):
-                o = skip[:m] if k == self.skip_after else turns[k % 2][:m]
-                np.matmul(h, w, out=o[:, :-1])
-                np.maximum(o, zeros[:m], out=o)
-                h = o
-            h += skip[:m]  # the constant unit now holds 2, as the head expects
-            out[i : i + m] = h @ self.head
-            h[:, -1] = 1.0  # that buffer's constant, for the next block
-        return out
-
-    def one(self, x: np.ndarray) -> np.ndarray:
-        """One scene, features (n_inputs,) → (n_outputs,) float32: vectors, fewest calls."""
-        h = np.empty(x.shape[0] + 1, dtype=np.float32)
-        h[:-1] = x
-        h[-1] = 1.0
-        zeros = self._zeros
-        for w in self._block1:
-            h = np.dot(h, w)
-            np.maximum(h, zeros, out=h)
-        skip = h
-        for w in self._block2:
-            h = np.dot(h, w)
-            np.maximum(h, zeros, out=h)
-        h += skip  # ``skip`` is never written to again: h is a fresh array after the block
-        return np.dot(h, self.head)
-
-
-#: Rows of a batch pushed through the network at once (see ``_FoldedNetwork.__call__``).
-_CHUNK = 512
 #: Scenes per block of the mean map's product (see ``DKMPPolicy._affine_mean``).
 _MEAN_CHUNK = 64
 

@@ -1,30 +1,19 @@
-"""Landmark proposal: the five landmarks from the RGB-D point cloud, so the surgeon only corrects.
+"""The geometric landmark proposer: the five landmarks from labelled points by the scene's
+geometry (:class:`GeometricProposer`, and :func:`propose_landmarks`, the entry point with it as
+the default proposer).
 
-The paper's surgeons clicked the five landmarks in a point-cloud GUI (44 s per retraction on the
-phantom, 64 s ex vivo) and name automating that as future work. A :class:`LandmarkProposer`
-proposes them from what the camera measured::
-
-    proposal = proposer.propose(cloud, segmentation_labels=None, camera=None)
-
-and returns a :class:`Proposal`: for each of ``start, left, right, next, grasp``
-(:data:`dkmp.landmarks.LANDMARK_NAMES`) a position, a confidence in [0, 1] and a reason in
-words. A landmark whose confidence is below the proposal's threshold
-(:data:`DEFAULT_CONFIDENCE_THRESHOLD`) is one the surgeon is asked to click; the others are
-pre-filled and only confirmed.
-
-:class:`GeometricProposer` is the proposer shipped here. It needs to know which points belong
-to which structure: labels with the simulator's object ids (:class:`SegmentationIds`), given
+It needs to know which points belong to which structure: labels with the simulator's object
+ids (:class:`~dkmp.perception.proposal.types.SegmentationIds`), given
 
 * as one label per cloud point, shape (P,) (e.g. from :func:`dkmp.sim.camera.point_cloud`), or
 * as a segmentation image, shape (h, w), mapped onto the points through the camera's
   projection (``camera.project``; :func:`point_labels`), as a dataset's demonstration stores it,
-* or, for a scene without labels, from a :class:`PointSegmenter` given to the proposer (a
-  learned segmenter plugs in there; a learned landmark detector replaces the whole proposer
-  behind :class:`LandmarkProposer`). Without labels and without a segmenter every landmark is
-  left to the surgeon: colour alone does not separate the structures well enough (in a trial
-  during development, not kept in the package, a per-class Gaussian colour model found only a
-  part of the phantom's dissection line, whose line, tray and latex are all pale, and mixed the
-  two tool tips, which have the same metal).
+* or, for a scene without labels, from a
+  :class:`~dkmp.perception.proposal.types.PointSegmenter` given to the proposer (a learned
+  segmenter plugs in there; a learned landmark detector replaces the whole proposer behind
+  :class:`~dkmp.perception.proposal.types.LandmarkProposer`). Without labels and without a
+  segmenter every landmark is left to the surgeon: colour alone does not separate the
+  structures well enough (``docs/proposal.md``, "Colour alone").
 
 From the labelled points it estimates, in the scene frame of :mod:`dkmp.landmarks` (x lateral,
 +x towards the right end of the dissection line; y cranial; z ventral):
@@ -53,310 +42,41 @@ The confidences are fixed levels per kind of evidence (e.g. 0.95 for a tip seen 
 :attr:`ProposerConfig.full_tip_points` points, 0.9 for a line end with the liver beyond it,
 0.85 for a neck in its bed, 0.4 for a line end under a tool, 0.3 for a mirrored end or a tip
 extrapolated along its shaft, 0.1 for a folded flap's end); ``python -m
-dkmp.experiments.proposal_eval``
-measures the errors behind each level on simulated scenes.
+dkmp.experiments.proposal_eval`` measures the errors behind each level on simulated scenes
+(``docs/proposal.md``).
 
 Everything here is numpy; nothing imports MuJoCo. Lengths are metres.
 """
 
 from __future__ import annotations
 
-import os
-import zipfile
 from collections.abc import Mapping, Sequence
-from dataclasses import asdict, dataclass, fields
-from typing import Any, Protocol, runtime_checkable
+from dataclasses import dataclass, fields
 
 import numpy as np
 
 from dkmp._validate import check_int, check_real
 from dkmp.errors import InputError
-from dkmp.landmarks import LANDMARK_NAMES, Landmarks
+from dkmp.landmarks import LANDMARK_NAMES
 from dkmp.perception.objects import (
     GRASPER_TIP_RADIUS,
     INSTRUMENT_TIP_RADIUS,
     LINE_RADIUS,
-    OBJECT_IDS,
     SHAFT_RADIUS,
 )
-
-#: Landmarks with a confidence below this are left for the surgeon to click.
-DEFAULT_CONFIDENCE_THRESHOLD = 0.5
-
-#: How a proposal was made, per landmark (:attr:`LandmarkProposal.source`).
-SOURCES: tuple[str, ...] = (
-    "tip",  # the tool tip's visible cap
-    "shaft",  # extrapolated from the tool's shaft (tip hidden)
-    "line",  # the end of the points on the dissection line
-    "mirrored",  # the hidden end of the line mirrored from the other one
-    "neck",  # the caudal end of the gallbladder lying in its bed
-    "folded-flap",  # the caudal end of a displaced gallbladder flap (a guess)
-    "known",  # confirmed earlier in the same surgery
-    "none",  # nothing to go on
+from dkmp.perception.proposal.types import (
+    DEFAULT_CONFIDENCE_THRESHOLD,
+    Camera,
+    LandmarkProposal,
+    LandmarkProposer,
+    PointSegmenter,
+    Proposal,
+    SegmentationIds,
+    Viewpoint,
+    check_cloud,
 )
 
-
-# -- what a proposal is -----------------------------------------------------------------------
-
-
-@dataclass(frozen=True, eq=False)
-class LandmarkProposal:
-    """One proposed landmark.
-
-    Attributes
-    ----------
-    name : str
-        One of :data:`dkmp.landmarks.LANDMARK_NAMES`.
-    position : ndarray, shape (3,), or None
-        Proposed position (m, scene frame); ``None`` when nothing supports a guess.
-    confidence : float
-        In [0, 1]; below the proposal's threshold the surgeon is asked to click.
-    reason : str
-        What the proposal rests on, or why it is uncertain, in words.
-    source : str
-        How it was made, one of :data:`SOURCES`.
-    n_points : int
-        Cloud points it was estimated from.
-    """
-
-    name: str
-    position: np.ndarray | None
-    confidence: float
-    reason: str
-    source: str
-    n_points: int = 0
-
-    def __post_init__(self) -> None:
-        if self.name not in LANDMARK_NAMES:
-            raise InputError(
-                f"name: expected one of {', '.join(LANDMARK_NAMES)}, got {self.name!r}"
-            )
-        check_real(f"{self.name}: confidence", self.confidence, 0.0, 1.0)
-        if self.source not in SOURCES:
-            raise InputError(f"{self.name}: source must be one of {SOURCES}, got {self.source!r}")
-        if self.position is not None:
-            pos = np.array(self.position, dtype=float)
-            if pos.shape != (3,) or not np.isfinite(pos).all():
-                raise InputError(
-                    f"{self.name}: position must be three finite numbers, got {self.position!r}"
-                )
-            pos.setflags(write=False)
-            object.__setattr__(self, "position", pos)
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-ready: position as a list (or null), the rest as they are."""
-        return {
-            "position": None if self.position is None else [float(v) for v in self.position],
-            "confidence": round(float(self.confidence), 4),
-            "reason": self.reason,
-            "source": self.source,
-            "n_points": int(self.n_points),
-        }
-
-
-@dataclass(frozen=True, eq=False)
-class Proposal:
-    """The five proposed landmarks of one scene.
-
-    Attributes
-    ----------
-    landmarks : tuple of 5 LandmarkProposal
-        In the order of :data:`dkmp.landmarks.LANDMARK_NAMES`.
-    threshold : float
-        Confidence below which a landmark is left to the surgeon.
-    labels_from : str
-        Where the point labels came from (``"point labels"``, ``"segmentation image"``,
-        ``"segmenter"``, ``"none"``).
-    proposer : str
-        Which proposer made it.
-    """
-
-    landmarks: tuple[LandmarkProposal, ...]
-    threshold: float = DEFAULT_CONFIDENCE_THRESHOLD
-    labels_from: str = "none"
-    proposer: str = "geometric"
-
-    def __post_init__(self) -> None:
-        names = tuple(p.name for p in self.landmarks)
-        if names != LANDMARK_NAMES:
-            raise InputError(
-                f"proposal: expected the landmarks {', '.join(LANDMARK_NAMES)} in that order, "
-                f"got {', '.join(names) or 'none'}"
-            )
-        check_real("threshold", self.threshold, 0.0, 1.0)
-
-    def __getitem__(self, name: str) -> LandmarkProposal:
-        if name not in LANDMARK_NAMES:
-            raise KeyError(name)
-        return self.landmarks[LANDMARK_NAMES.index(name)]
-
-    @property
-    def positions(self) -> np.ndarray:
-        """Proposed positions, shape (5, 3); a row of NaN where nothing was proposed."""
-        out = np.full((len(LANDMARK_NAMES), 3), np.nan)
-        for k, p in enumerate(self.landmarks):
-            if p.position is not None:
-                out[k] = p.position
-        return out
-
-    @property
-    def confidences(self) -> np.ndarray:
-        """Confidence per landmark, shape (5,)."""
-        return np.array([p.confidence for p in self.landmarks])
-
-    def low_confidence(self) -> list[str]:
-        """Names of the landmarks the surgeon should click (confidence below the threshold,
-        or no position)."""
-        return [
-            p.name for p in self.landmarks if p.position is None or p.confidence < self.threshold
-        ]
-
-    def with_positions(self, corrections: Mapping[str, Sequence[float]]) -> np.ndarray:
-        """The proposed positions with the surgeon's corrections put in, shape (5, 3).
-
-        Parameters
-        ----------
-        corrections : mapping of str to 3 floats
-            Landmarks the surgeon clicked (or moved), by name.
-
-        Raises
-        ------
-        InputError
-            An unknown name, a correction that is not three finite numbers, or a landmark with
-            neither a proposed position nor a correction.
-        """
-        out = self.positions
-        for name, value in corrections.items():
-            if name not in LANDMARK_NAMES:
-                raise InputError(
-                    f"corrections: unknown landmark {name!r}; expected {', '.join(LANDMARK_NAMES)}"
-                )
-            row = np.asarray(value, dtype=float)
-            if row.shape != (3,) or not np.isfinite(row).all():
-                raise InputError(f"corrections: '{name}' must be three finite numbers")
-            out[LANDMARK_NAMES.index(name)] = row
-        missing = [
-            n for n, row in zip(LANDMARK_NAMES, out, strict=True) if not np.isfinite(row).all()
-        ]
-        if missing:
-            raise InputError(
-                f"proposal: no position for {', '.join(missing)}; the surgeon has to click it"
-            )
-        return out
-
-    def as_landmarks(self) -> Landmarks:
-        """The proposal as validated :class:`~dkmp.landmarks.Landmarks` (whatever the
-        confidences; refusing low confidence is the caller's decision).
-
-        Raises
-        ------
-        InputError
-            A landmark has no position, or the five fail :func:`dkmp.landmarks.validate_landmarks`.
-        """
-        return Landmarks.from_array(self.with_positions({}))
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-ready description (landmark name → :meth:`LandmarkProposal.to_dict`)."""
-        return {
-            "proposer": self.proposer,
-            "labels_from": self.labels_from,
-            "threshold": self.threshold,
-            "low_confidence": self.low_confidence(),
-            "landmarks": {p.name: p.to_dict() for p in self.landmarks},
-        }
-
-    def table(self) -> str:
-        """The proposal as a few lines of text for a terminal (millimetres)."""
-        lines = [
-            f"proposed landmarks ({self.proposer}, labels from {self.labels_from}; confidence "
-            f"threshold {self.threshold:.2f}):"
-        ]
-        for p in self.landmarks:
-            if p.position is None:
-                where = "          (none)          "
-            else:
-                x, y, z = p.position * 1000.0
-                where = f"[{x:7.1f} {y:7.1f} {z:7.1f}] mm"
-            flag = "  CLICK" if p.name in self.low_confidence() else ""
-            lines.append(f"  {p.name:<6} {where}  conf {p.confidence:4.2f}{flag}  {p.reason}")
-        return "\n".join(lines)
-
-
-# -- interfaces -------------------------------------------------------------------------------
-
-
-@runtime_checkable
-class Camera(Protocol):
-    """What the proposer needs of a camera (:class:`dkmp.sim.camera.CameraConfig` has it).
-
-    Attributes
-    ----------
-    position : sequence of 3 float
-        Optical centre in the scene frame (m): lines of sight start here.
-    width, height : int
-        Size in pixels of the image :meth:`project` returns pixel coordinates in.
-    """
-
-    position: Sequence[float]
-    width: int
-    height: int
-
-    def project(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Pixel (column, row) of shape (..., 2) and depth of shape (...) of points (..., 3)."""
-        ...
-
-
-@runtime_checkable
-class PointSegmenter(Protocol):
-    """Labels the points of a cloud with :class:`SegmentationIds` ids (a learned segmenter
-    plugs in here)."""
-
-    def segment(self, cloud: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Labels of shape (P,) (int) and their probability of shape (P,) in [0, 1] for a
-        cloud of shape (P, 6)."""
-        ...
-
-
-@runtime_checkable
-class LandmarkProposer(Protocol):
-    """Proposes the five landmarks of one scene (see the module docstring)."""
-
-    def propose(
-        self,
-        cloud: np.ndarray,
-        segmentation_labels: np.ndarray | None = None,
-        camera: Camera | Viewpoint | None = None,
-    ) -> Proposal:
-        """Parameters: the cloud (P, 6) (x, y, z in m; r, g, b in 0..1), labels per point (P,)
-        or a segmentation image (h, w) with the (full) camera that took it, and the camera --
-        a :class:`Camera`, a :class:`Viewpoint` (its position only, as a ``--cloud`` .npz
-        gives it) or None (lines of sight straight down)."""
-        ...
-
-
-@dataclass(frozen=True)
-class SegmentationIds:
-    """Label ids of the structures the proposer looks for (default: the simulator's
-    :data:`dkmp.perception.objects.OBJECT_IDS`). A lab's segmenter with other ids passes its own."""
-
-    liver: int = OBJECT_IDS["liver"]
-    gallbladder: int = OBJECT_IDS["gallbladder"]
-    dissection_line: int = OBJECT_IDS["dissection_line"]
-    grasper: int = OBJECT_IDS["grasper"]
-    grasper_tip: int = OBJECT_IDS["grasper_tip"]
-    instrument: int = OBJECT_IDS["instrument"]
-    instrument_tip: int = OBJECT_IDS["instrument_tip"]
-
-    def __post_init__(self) -> None:
-        values = [getattr(self, f.name) for f in fields(self)]
-        for f, v in zip(fields(self), values, strict=True):
-            check_int(f"segmentation id {f.name}", v, 0, 2**31 - 1)
-        if len(set(values)) != len(values):
-            raise InputError(f"segmentation ids must differ from each other, got {asdict(self)}")
-
-    def tools(self) -> tuple[int, ...]:
-        """Ids of everything that can stand in front of tissue (the tools)."""
-        return (self.grasper, self.grasper_tip, self.instrument, self.instrument_tip)
+# -- configuration ----------------------------------------------------------------------------
 
 
 @dataclass(frozen=True)
@@ -405,7 +125,7 @@ class ProposerConfig:
     flap_max_height : float
         ... and when the freed part of the gallbladder (caudal of the line) lies, in the
         median, at most this high above the liver's smooth surface; a lifted and folded flap
-        lies higher (simulated: at most 2.5 mm in its bed, at least 2 mm once folded).
+        lies higher (the heights the default rests on: ``docs/proposal.md``).
     neck_max_off_midline : float
         ... and when the caudal end lies at most this far across from the midline of the
         gallbladder's attached part.
@@ -466,29 +186,7 @@ class ProposerConfig:
             )
 
 
-# -- inputs -----------------------------------------------------------------------------------
-
-
-def check_cloud(cloud: object, what: str = "cloud") -> np.ndarray:
-    """``cloud`` as a float64 array of shape (P, 6) (x, y, z in m; r, g, b in 0..1).
-
-    Raises
-    ------
-    InputError
-        Not numbers, not (P, 6) with P >= 1, or NaN/inf in it (named ``what``).
-    """
-    try:
-        arr = np.asarray(cloud, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise InputError(f"{what}: expected numbers of shape (P, 6): {exc}") from None
-    if arr.ndim != 2 or arr.shape[1] != 6 or arr.shape[0] < 1:
-        raise InputError(
-            f"{what}: expected shape (P, 6) (x, y, z in metres, r, g, b in 0..1), got {arr.shape}"
-        )
-    if not np.isfinite(arr).all():
-        row = int(np.flatnonzero(~np.isfinite(arr).all(axis=1))[0])
-        raise InputError(f"{what}: point {row} is not finite ({arr[row].tolist()})")
-    return arr
+# -- labels and lines of sight -----------------------------------------------------------------
 
 
 def point_labels(cloud: np.ndarray, segmentation: np.ndarray, camera: Camera) -> np.ndarray:
@@ -591,157 +289,6 @@ class _View:
         depth = float(np.linalg.norm(target - self.origin))
         scaled = np.where(along > 0, perp * depth / np.maximum(along, 1e-9), np.inf)
         return scaled <= radius, along - depth
-
-
-@dataclass(frozen=True)
-class Viewpoint:
-    """A camera known only by its optical centre: enough for the lines of sight when the labels
-    come per point (a segmentation image needs a full :class:`Camera`).
-
-    Attributes
-    ----------
-    position : tuple of 3 float
-        Optical centre in the scene frame (m).
-    """
-
-    position: tuple[float, float, float]
-
-    def __post_init__(self) -> None:
-        pos = np.asarray(self.position, dtype=float)
-        if pos.shape != (3,) or not np.isfinite(pos).all():
-            raise InputError(f"camera position: expected 3 finite numbers, got {self.position!r}")
-        object.__setattr__(self, "position", tuple(float(v) for v in pos))
-
-
-#: Most points an ``.npz`` scene may hold (as :class:`dkmp.data.DataLimits` allows for a cloud).
-MAX_NPZ_POINTS = 5_000_000
-#: Arrays of a scene ``.npz`` (:func:`save_cloud_npz`), required first.
-NPZ_KEYS = ("cloud", "labels", "camera_position")
-
-
-def save_cloud_npz(
-    path: str | os.PathLike,
-    cloud: np.ndarray,
-    labels: np.ndarray | None = None,
-    camera_position: Sequence[float] | None = None,
-    force: bool = False,
-) -> None:
-    """Write one scene for ``dkmp predict --propose --cloud``: an uncompressed ``.npz`` with
-    ``cloud`` (P, 6) float32, optionally ``labels`` (P,) int32 (object ids per point) and
-    ``camera_position`` (3,) float64; atomically (whole or not at all).
-
-    Raises
-    ------
-    InputError
-        A malformed cloud, labels or camera position.
-    OutputExistsError
-        ``path`` exists and ``force`` is false.
-    """
-    from dkmp._io import atomic_path
-
-    arrays: dict[str, np.ndarray] = {"cloud": check_cloud(cloud).astype(np.float32)}
-    if labels is not None:
-        lab = np.asarray(labels)
-        if lab.shape != (arrays["cloud"].shape[0],) or lab.dtype.kind not in "iu":
-            raise InputError(
-                f"labels: expected one integer label per point, shape "
-                f"({arrays['cloud'].shape[0]},), got dtype {lab.dtype} and shape {lab.shape}"
-            )
-        arrays["labels"] = lab.astype(np.int32)
-    if camera_position is not None:
-        arrays["camera_position"] = np.asarray(Viewpoint(tuple(camera_position)).position)
-    with atomic_path(path, force=force) as tmp:
-        with open(tmp, "wb") as f:
-            np.savez(f, **arrays)
-
-
-def _npz_shape(archive: zipfile.ZipFile, key: str, where: str) -> tuple[tuple[int, ...], np.dtype]:
-    """Shape and dtype of ``key`` from its .npy header, before reading its data."""
-    with archive.open(f"{key}.npy") as member:
-        version = np.lib.format.read_magic(member)
-        if version == (1, 0):
-            shape, _, dtype = np.lib.format.read_array_header_1_0(member)
-        elif version == (2, 0):
-            shape, _, dtype = np.lib.format.read_array_header_2_0(member)
-        else:
-            raise InputError(f"{where}: array '{key}' has an unknown .npy version {version}")
-    if dtype.hasobject:
-        raise InputError(f"{where}: array '{key}' holds Python objects; expected numbers")
-    return shape, dtype
-
-
-def load_cloud_npz(
-    path: str | os.PathLike, max_points: int = MAX_NPZ_POINTS
-) -> tuple[np.ndarray, np.ndarray | None, Viewpoint | None]:
-    """Read a scene written by :func:`save_cloud_npz` (or by hand with ``numpy.savez``).
-
-    Every array's header is checked before its data are read (no pickled objects, at most
-    ``max_points`` points, the shapes below).
-
-    Parameters
-    ----------
-    path : path-like
-    max_points : int
-
-    Returns
-    -------
-    cloud : ndarray, shape (P, 6), float64
-    labels : ndarray of int64, shape (P,), or None
-    camera : Viewpoint or None
-
-    Raises
-    ------
-    InputError
-        Naming the file: not an ``.npz``, no ``cloud``, an unknown array, a wrong shape or
-        dtype, too many points, or values that are not finite.
-    """
-    where = str(path)
-    try:
-        archive = zipfile.ZipFile(path)
-    except (OSError, zipfile.BadZipFile) as exc:
-        raise InputError(f"{where}: not a readable .npz file ({exc})") from None
-    with archive:
-        names = [n[:-4] for n in archive.namelist() if n.endswith(".npy")]
-        unknown = sorted(set(archive.namelist()) - {f"{k}.npy" for k in NPZ_KEYS})
-        if unknown:
-            raise InputError(
-                f"{where}: unknown array(s) {', '.join(unknown)}; expected {', '.join(NPZ_KEYS)}"
-            )
-        if "cloud" not in names:
-            raise InputError(f"{where}: no array 'cloud' (P, 6) in it")
-        try:
-            shapes = {k: _npz_shape(archive, k, where) for k in names}
-        except (ValueError, OSError, zipfile.BadZipFile) as exc:
-            raise InputError(f"{where}: a corrupt .npy header ({exc})") from None
-    shape, dtype = shapes["cloud"]
-    if len(shape) != 2 or shape[1] != 6 or dtype.kind not in "iuf":
-        raise InputError(f"{where}: 'cloud' must be numbers of shape (P, 6), got {dtype} {shape}")
-    if not 1 <= shape[0] <= max_points:
-        raise InputError(f"{where}: 'cloud' holds {shape[0]} points; expected 1..{max_points}")
-    if "labels" in shapes:
-        lshape, ldtype = shapes["labels"]
-        if lshape != (shape[0],) or ldtype.kind not in "iu":
-            raise InputError(
-                f"{where}: 'labels' must be one integer per point, shape ({shape[0]},), got "
-                f"{ldtype} {lshape}"
-            )
-    if "camera_position" in shapes:
-        cshape, cdtype = shapes["camera_position"]
-        if cshape != (3,) or cdtype.kind not in "iuf":
-            raise InputError(f"{where}: 'camera_position' must be 3 numbers, got {cdtype} {cshape}")
-    try:
-        with np.load(path, allow_pickle=False) as npz:
-            raw_cloud = npz["cloud"]
-            labels = npz["labels"].astype(np.int64) if "labels" in shapes else None
-            position = npz["camera_position"] if "camera_position" in shapes else None
-    except (OSError, ValueError, zipfile.BadZipFile) as exc:
-        raise InputError(f"{where}: cannot read it ({exc})") from None
-    cloud = check_cloud(raw_cloud, f"{where}: 'cloud'")
-    try:
-        camera = None if position is None else Viewpoint(tuple(position))
-    except InputError as exc:
-        raise InputError(f"{where}: {exc}") from None
-    return cloud, labels, camera
 
 
 # -- the geometric proposer --------------------------------------------------------------------
