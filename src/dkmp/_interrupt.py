@@ -183,12 +183,34 @@ def interrupt_pending() -> bool:
     return _state.pending
 
 
-def interrupted(command: str | None) -> int:
-    """Report an interrupt of ``dkmp COMMAND``: the one line on stderr; the exit status."""
+class Terminated(KeyboardInterrupt):
+    """A stop signal (SIGTERM, SIGHUP) raised in the main thread like Ctrl-C, so that every
+    ``finally`` and the executor's hold run; the command then ends with its own status
+    (128 + the signal's number, as a shell reports it)."""
+
+    def __init__(self, signum: int, name: str) -> None:
+        super().__init__(name)
+        self.signum, self.name = int(signum), name
+
+
+def raise_terminated(signum: int, frame: object) -> None:
+    """A signal handler: raise :class:`Terminated` (install with ``signal.signal``)."""
+    names = {15: "SIGTERM", 1: "SIGHUP"}
+    raise Terminated(signum, names.get(signum, f"signal {signum}"))
+
+
+def interrupted(command: str | None, exc: BaseException | None = None) -> int:
+    """Report an interrupt of ``dkmp COMMAND``: the one line on stderr; the exit status
+    (130, or 128 + the signal's number for a :class:`Terminated`)."""
     _state.handled = True
     _state.pending = False
     _disarm()
-    print(f"dkmp {command}: interrupted" if command else "dkmp: interrupted", file=sys.stderr)
+    who = f"dkmp {command}" if command else "dkmp"
+    if isinstance(exc, Terminated):
+        print(f"{who}: terminated by {exc.name}", file=sys.stderr)
+        exec("")
+        return 128 + exc.signum
+    print(f"{who}: interrupted", file=sys.stderr)
     # CPython notes "an unhandled KeyboardInterrupt" whenever one leaves code run from a
     # string (exec/eval: every dataclass's generated methods, namedtuple), even if it is caught
     # further up, and clears the note at the start of the next such run.  `python -m` (not the

@@ -23,6 +23,15 @@ SCENARIOS: tuple[str, ...] = ("phantom", "ex-vivo")
 #: Safety force limits in newtons (paper, Sec. III.E).
 FORCE_LIMITS: dict[str, float] = {"phantom": 4.0, "ex-vivo": 2.5}
 
+#: What a configuration for a real arm may not exceed, whatever it says: the tool's
+#: speed (m/s), its travel from where the retraction started (m), the continuation along the
+#: retraction vector (m).  A slow pull of soft tissue needs far less; these bound a mistake.
+REAL_ROBOT_CAPS: dict[str, float] = {
+    "max_speed": 0.05,
+    "max_travel": 0.15,
+    "max_extra_distance": 0.05,
+}
+
 
 def check_scenario(scenario: str) -> str:
     """Return ``scenario`` unchanged; raise :class:`InputError` unless it is known."""
@@ -65,11 +74,35 @@ class SafetyConfig:
         Largest distance (m) between the commanded and the measured tool position.
     max_start_offset : float
         Largest distance (m) between the trajectory's first point and the tool at the start.
+    max_shift : float
+        Largest distance (m) between where a prediction starts (the clicked grasp, taken to
+        the base frame) and the tool that will run it: the prediction is moved to start at the
+        tool, and a larger move means a wrong grasp click or a wrong calibration (refused).
     workspace_min, workspace_max : tuple of 3 float
         Box (m) in the robot base frame that commands and measurements must stay in; ``None``
         entries mean "no bound" (a real setup should always give one).
     stale_after : float
-        A force reading older than this (s) is stale: a fault.
+        A force reading older than this (s) is stale: a fault (so is one whose stamp does not
+        advance from one control period to the next).
+    stamp_tolerance : float
+        A force reading stamped more than this (s) after the robot's clock is a fault: the
+        sensor stamps with another clock, or it is broken (a stamp in the future would pass
+        every staleness test).
+    max_travel : float or None
+        Largest distance (m) of the tool from where the retraction started; beyond it the arm
+        holds (a runaway continuation, a wrong frame).  Required on a real arm.
+    rise_after, min_rise : float or None
+        After ``rise_after`` (m) of commanded path the force along the pull (against the
+        motion) must have risen by ``min_rise`` (N) from its value at the start, else the arm
+        holds: a frozen sensor, a lost grasp, a force in the wrong frame.  ``None`` switches
+        the check off (the simulated demonstrators' own pulls, whose first centimetres may be
+        slack, are not retractions of the assistance).
+    max_bias : float
+        Largest sensor bias (N) a tare may find with the tool free (the tool's weight and the
+        sensor's drift); more refuses to start (a broken or mis-mounted sensor).
+    max_disagreement : float
+        On a real arm with an external wrist sensor: largest difference (N) between the sensor
+        and the arm's own estimate of the external force (a second channel); more is a fault.
     max_force_step : float
         Largest change (N) of the force between two control steps; more is a spike (a sensor
         glitch or a collision), a fault.
@@ -85,11 +118,18 @@ class SafetyConfig:
     max_extra_distance: float = 0.03
     max_deviation: float = 0.005
     max_start_offset: float = 0.005
+    max_shift: float = 0.02
     workspace_min: tuple[float | None, float | None, float | None] = (None, None, None)
     workspace_max: tuple[float | None, float | None, float | None] = (None, None, None)
     stale_after: float = 0.05
     max_force_step: float = 1.0
     max_force: float = 50.0
+    stamp_tolerance: float = 0.005
+    max_travel: float | None = None
+    rise_after: float | None = 0.015
+    min_rise: float = 0.1
+    max_bias: float = 10.0
+    max_disagreement: float = 5.0
 
     def __post_init__(self) -> None:
         from dkmp._validate import check_real
@@ -103,10 +143,18 @@ class SafetyConfig:
             ("max_extra_distance", 0.5),
             ("max_deviation", 0.1),
             ("max_start_offset", 0.1),
+            ("max_shift", 0.1),
             ("stale_after", 10.0),
             ("max_force_step", 1000.0),
+            ("stamp_tolerance", 1.0),
+            ("min_rise", 10.0),
+            ("max_bias", 100.0),
+            ("max_disagreement", 100.0),
         ):
             check_real(name, getattr(self, name), 0.0, high, low_inclusive=False)
+        for name in ("max_travel", "rise_after"):
+            if getattr(self, name) is not None:
+                check_real(name, getattr(self, name), 0.0, 1.0, low_inclusive=False)
         check_real("max_force", self.max_force, self.force_limit, 1e4, low_inclusive=False)
         for name in ("workspace_min", "workspace_max"):
             bounds = getattr(self, name)
@@ -118,6 +166,33 @@ class SafetyConfig:
                     f"workspace: expected workspace_min < workspace_max, got "
                     f"{self.workspace_min} and {self.workspace_max}"
                 )
+
+    def check_real_robot(self) -> None:
+        """Raise :class:`InputError` unless this configuration may drive a real arm: a
+        workspace box bounded on every side, a largest travel, and nothing beyond
+        :data:`REAL_ROBOT_CAPS` (no configuration can raise them)."""
+        unbounded = [
+            f"{side}[{axis}]"
+            for side in ("workspace_min", "workspace_max")
+            for axis, v in zip("xyz", getattr(self, side))
+            if v is None
+        ]
+        if unbounded:
+            raise InputError(
+                f"safety: a real arm needs a workspace box bounded on every side; "
+                f"{', '.join(unbounded)} is not set"
+            )
+        if self.max_travel is None:
+            raise InputError(
+                "safety: a real arm needs max_travel, the largest distance of the tool from "
+                f"where the retraction starts (at most {REAL_ROBOT_CAPS['max_travel']} m)"
+            )
+        for name, cap in REAL_ROBOT_CAPS.items():
+            value = getattr(self, name)
+            if value > cap:
+                raise InputError(f"safety: {name} = {value} exceeds the real-arm cap {cap}")
+        if self.rise_after is None:
+            raise InputError("safety: a real arm needs the force-rise check (rise_after)")
 
     def in_workspace(self, point: tuple[float, float, float]) -> bool:
         """Whether a point (base frame, m) lies inside the workspace box."""

@@ -37,6 +37,8 @@ class FakeTissueRobot(Robot):
         self.offset_at_step: int | None = None
         self.lost_at_step: int | None = None
         self.joint_limit_at_step: int | None = None
+        self.future_at_step: int | None = None  # stamps on another clock from then on
+        self.sensor_bias = np.zeros(3)  # what the sensor adds to the true force
         self.on_step: Callable[[int], None] | None = None
         self._stamp = 0.0
 
@@ -69,13 +71,16 @@ class FakeTissueRobot(Robot):
 
     def wrench(self) -> WrenchReading:
         self._check_lost()
-        force = self.tissue_force(self.position)
+        force = self.tissue_force(self.position) + self.sensor_bias
+        force = self._untared(force)
         if self.nan_at_step is not None and self.steps >= self.nan_at_step:
             force = np.array([np.nan, 0.0, 0.0])
         if self.spike_at_step is not None and self.steps == self.spike_at_step:
             force = force + np.array([0.0, 0.0, 5.0])
         if self.stale_after_step is None or self.steps < self.stale_after_step:
             self._stamp = self.t
+        if self.future_at_step is not None and self.steps >= self.future_at_step:
+            return WrenchReading(force, np.zeros(3), self._stamp + 1.7e9)  # time.time()
         return WrenchReading(force, np.zeros(3), self._stamp)
 
     def command(self, position) -> None:

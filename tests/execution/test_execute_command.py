@@ -92,3 +92,56 @@ def test_a_calibration_for_the_wrong_frames_is_refused(sim_policy_dir, tmp_path,
     err = capsys.readouterr().err
     assert "calibration" in err and "'scene' to 'base'" in err
     assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.parametrize("sig, status", [("SIGTERM", 143), ("SIGHUP", 129)])
+def test_a_stop_signal_ends_execute_with_its_own_status(sig, status, sim_policy_dir, tmp_path):
+    """A service manager's stop or a closed terminal while the confirm is awaited: one line,
+    128 + the signal's number, no output (in-process, the same signal mid-motion holds the arm
+    first: tests/execution/test_executor.py)."""
+    import signal
+    import urllib.error
+    import urllib.request
+
+    from tests.test_cli_process import dkmp
+
+    out = tmp_path / "run"
+    proc = dkmp(
+        "execute", "--model", str(sim_policy_dir), "--scenario", "phantom", "--seed", "5",
+        "--trigger", "http", "--out", str(out),
+    )  # fmt: skip
+    url = None
+    for line in iter(proc.stderr.readline, ""):
+        if line.startswith("confirm: POST "):
+            url = line.split()[2]  # .../confirm?token=...
+            break
+    assert url, proc.communicate()
+    # Without the token the endpoint refuses, and nothing is confirmed.
+    with pytest.raises(urllib.error.HTTPError, match="403"):
+        urllib.request.urlopen(urllib.request.Request(url.split("?")[0], method="POST"))
+    proc.send_signal(getattr(signal, sig))
+    _, err = proc.communicate(timeout=60)
+    assert (proc.returncode, err) == (status, f"dkmp execute: terminated by {sig}\n")
+    assert not out.exists()
+
+
+def test_a_prediction_far_from_the_held_tool_is_refused(sim_policy_dir):
+    """The prediction is shifted to start at the tool; a shift beyond ``max_shift`` (a grasp
+    landmark clicked off the grasper, a calibration that is off) refuses instead."""
+    from dkmp.assist.assisted import AssistedSurgery
+    from dkmp.cli.args import load_model
+    from dkmp.robot.control.trigger import AutoTrigger
+
+    policy = load_model("--model", sim_policy_dir)
+    with AssistedSurgery("phantom", 5, steps=1) as surgery:
+        observation = surgery.observe()
+        near = surgery.predict(policy, observation.exact)
+        assert near.shift_m < 0.005  # the exact grasp landmark is at the grasper
+        off = observation.exact.copy()
+        off[4] += [0.03, 0.0, 0.0]
+        far = surgery.predict(policy, off)
+        assert far.shift_m > surgery.safety.max_shift
+        outcome = surgery.execute(far, AutoTrigger(), allow_ood=True)
+        assert outcome.stop_reason == "refused" and not outcome.moved
+        assert f"starts {far.shift_m * 1e3:.1f} mm from the tool" in outcome.message
+        assert far.to_dict()["shift_m"] == far.shift_m

@@ -52,8 +52,9 @@ def test_continues_along_the_retraction_vector_when_the_end_comes_first():
     # On the line: the end plus a multiple of the unit vector, a few roundings of 0.5 m
     # (~1e-16 m) off it; 1e-6 is far above, a turn off the line shows in millimetres.
     assert along > 0.005 and np.linalg.norm(beyond - along * retraction_vector(trajectory)) < 1e-6
-    # Softer still: the continuation ends after max_extra_distance below the limit.
-    softer = FakeTissueRobot(a=50.0, b=1.0)
+    # Softer still: the continuation ends after max_extra_distance below the limit (b = 8 N/m:
+    # 0.13 N of rise after the rise check's 15 mm, 0.96 N at the end of 80 mm).
+    softer = FakeTissueRobot(a=50.0, b=8.0)
     out = _run(softer, straight_trajectory(softer.start, length=0.05))
     assert out.stop_reason == "extension_end" and out.final_force_N < out.force_limit_N
     extra = np.linalg.norm(
@@ -67,6 +68,7 @@ def test_continues_along_the_retraction_vector_when_the_end_comes_first():
     "fault, setup",
     [
         ("stale_force", lambda r: setattr(r, "stale_after_step", 50)),
+        ("bad_stamp", lambda r: setattr(r, "future_at_step", 50)),
         ("nan_force", lambda r: setattr(r, "nan_at_step", 50)),
         ("force_spike", lambda r: setattr(r, "spike_at_step", 50)),
         ("deviation", lambda r: setattr(r, "offset_at_step", 50)),
@@ -80,10 +82,9 @@ def test_each_fault_ends_in_a_safe_hold_with_its_reason(fault, setup):
     out = _run(robot)
     assert out.stop_reason == "fault" and out.fault == fault, out.summary()
     assert robot.holds == 1
-    # Stopped at the first control step the fault shows in: at once, or (stale) once the
-    # reading is older than stale_after (25 steps of 2 ms).
-    delay = 26 if fault == "stale_force" else 1
-    assert len(robot.commands) <= 50 + delay
+    # Stopped at the first control step the fault shows in: a stamp that stops advancing
+    # (a frozen sensor) at the next reading, not once it is older than stale_after.
+    assert len(robot.commands) <= 50 + 1
     assert out.message and not out.ok
 
 
@@ -94,7 +95,7 @@ def test_workspace_fault_and_refusals():
     assert out.stop_reason == "refused" and "workspace" in out.message
     assert robot.commands == [] and robot.holds == 0
     # Only the continuation beyond the end leaves the box: a workspace fault mid-motion.
-    robot = FakeTissueRobot(a=50.0, b=1.0)
+    robot = FakeTissueRobot(a=300.0, b=8.0)  # a pull the force follows (rise check)
     trajectory = straight_trajectory(robot.start, length=0.03)
     top = float(trajectory[-1, 2]) + 0.005
     out = _run(robot, trajectory, workspace_max=(None, None, top))
@@ -290,3 +291,127 @@ def test_a_nan_reading_leaves_the_peak_force_of_the_finite_ones_to_rate():
     finite = np.linalg.norm(out.forces[:-1], axis=1)
     # The same magnitudes, an ulp apart at most if taken another way (rel=1e-6 is far above).
     assert out.peak_force_N == pytest.approx(finite.max()) and np.isfinite(out.peak_force_N)
+
+
+def test_a_stop_signal_mid_motion_holds_the_arm_before_the_command_ends():
+    import os
+    import signal
+
+    from dkmp import _interrupt
+
+    robot = FakeTissueRobot(a=300.0, b=8.0)
+    robot.on_step = lambda k: os.kill(os.getpid(), signal.SIGTERM) if k == 30 else None
+    previous = signal.signal(signal.SIGTERM, _interrupt.raise_terminated)
+    try:
+        with pytest.raises(_interrupt.Terminated) as caught:
+            _run(robot)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    assert caught.value.signum == signal.SIGTERM
+    assert robot.holds == 1 and len(robot.commands) in (30, 31)  # held at the next line
+
+
+def test_a_force_that_does_not_rise_along_the_pull_holds_after_the_stated_travel():
+    """No grasp (or a frozen sensor reading zero with fresh stamps): the force never rises."""
+    for robot in (FakeTissueRobot(a=0.0, b=0.0), FakeTissueRobot(a=300.0, b=8.0)):
+        if robot.a:  # a grasp, but the sensor sticks at the start's value (zero)
+            frozen = robot.tissue_force(robot.start)
+            robot.tissue_force = lambda position, f=frozen: f
+        out = _run(robot, straight_trajectory(robot.start, length=0.06, n=100))
+        assert out.stop_reason == "fault" and out.fault == "force_not_rising", out.summary()
+        assert robot.holds == 1
+        # Held at the first control period past 15 mm of commanded path (steps of at most
+        # max_speed × period = 0.05 mm).
+        travelled = np.linalg.norm(robot.commands[-1] - robot.start)
+        assert 0.015 <= travelled <= 0.015 + 0.025 * 0.002 + 1e-9
+    # A soft grasp whose force does rise passes the check (as every simulated demonstration).
+    out = _run(FakeTissueRobot(a=300.0, b=8.0))
+    assert out.stop_reason in ("force_limit", "extension_end"), out.summary()
+
+
+def test_travel_beyond_max_travel_is_a_fault():
+    robot = FakeTissueRobot(a=10.0, b=1.0)  # soft: the continuation goes on past the end
+    out = _run(robot, straight_trajectory(robot.start, length=0.03), max_travel=0.04,
+               rise_after=None)  # fmt: skip
+    assert out.stop_reason == "fault" and out.fault == "travel", out.summary()
+    assert robot.holds == 1
+    reached = np.linalg.norm(out.positions[-1] - robot.start)
+    assert 0.04 < reached <= 0.04 + 2 * 0.025 * 0.002  # a step beyond, measured one step late
+
+
+class _HeldTrigger(ManualTrigger):
+    """Hold-to-run (the pedal's contract), pressed as soon as it is armed."""
+
+    dead_man = True
+
+    def arm(self) -> None:
+        super().arm()
+        self.confirm()
+
+
+def test_a_real_robot_needs_a_tare_and_the_limit_holds_on_the_true_force():
+    box = {"workspace_min": (0.2, -0.2, 0.0), "workspace_max": (0.6, 0.2, 0.4), "max_travel": 0.1}
+
+    def real(bias):
+        robot = FakeTissueRobot(a=900.0, b=5.0)
+        robot.simulated, robot.sensor_bias = False, np.asarray(bias, float)
+        return robot, Executor(robot, safety_config("ex-vivo", **box), _HeldTrigger(), 0.2)
+
+    robot, executor = real([0.0, 0.0, -2.0])  # 2 N against the pull (the tool's weight)
+    out = executor.execute(straight_trajectory(robot.start))
+    assert out.stop_reason == "refused" and "not tared" in out.message and robot.commands == []
+    robot.tare(5)  # with the tool free: the reading at the start is the bias
+    np.testing.assert_array_equal(robot.bias, [0.0, 0.0, -2.0])
+    out = executor.execute(straight_trajectory(robot.start))
+    assert out.stop_reason == "force_limit" and out.bias_N == (0.0, 0.0, -2.0)
+    true = np.linalg.norm(robot.tissue_force(robot.position))
+    assert 2.5 <= true <= 2.5 * 1.05  # untared, it would have stopped at the true 4.5 N
+    robot, executor = real([0.0, 12.0, 0.0])
+    robot.tare(5)
+    out = executor.execute(straight_trajectory(robot.start))
+    assert out.stop_reason == "refused" and "bias is 12.00 N" in out.message
+
+
+def test_the_tool_is_read_again_after_the_confirm():
+    """The confirm may come long after the plan: an arm bumped meanwhile is not brought back
+    at the arm's own speed (a speed_limit fault before anything moves), and one moved beyond
+    max_start_offset is refused."""
+    for moved, expect in ((0.0, "force_limit"), (0.003, "fault"), (0.008, "refused")):
+        robot = FakeTissueRobot(a=900.0, b=5.0)
+        trigger = ManualTrigger()
+
+        def arm_then_move(trigger=trigger, robot=robot, moved=moved):
+            ManualTrigger.arm(trigger)
+            robot.position = robot.position + [moved, 0.0, 0.0]  # bumped while waiting
+            robot.target = robot.position.copy()
+            trigger.confirm()
+
+        trigger.arm = arm_then_move
+        out = _run(robot, trigger=trigger)
+        assert out.stop_reason == expect, out.summary()
+        if expect == "refused":
+            assert f"moved {moved * 1e3:.1f} mm while the confirm" in out.message
+        elif expect == "fault":
+            assert out.fault == "speed_limit" and "3.00 mm away" in out.message
+        if moved:
+            assert robot.commands == []
+
+
+def test_targets_start_from_where_the_controller_holds_the_tool():
+    """After a hold under load the measured tip sits off the controller's goal (0.08 mm after
+    a stop mid-pull on the simulated Panda): a plan from the goal is a step of nothing, not a
+    jump of 0.08 mm in one period (1.6 × max_speed × period)."""
+    robot = FakeTissueRobot(a=900.0, b=5.0)
+    goal = robot.start.copy()
+    robot.position = robot.start - [0.0, 0.0, 0.00008]  # the tip, pulled back by the tissue
+    robot.target = robot.position.copy()
+    plan = straight_trajectory(goal)
+    out = _run(robot, plan)
+    assert out.stop_reason == "fault" and out.fault == "speed_limit"  # from the measured tip
+    robot = FakeTissueRobot(a=900.0, b=5.0)
+    robot.position = robot.start - [0.0, 0.0, 0.00008]
+    robot.target = robot.position.copy()
+    robot.commanded_position = lambda: goal.copy()
+    out = _run(robot, plan)
+    assert out.stop_reason == "force_limit", out.summary()
+    np.testing.assert_array_equal(out.commanded[0], goal)

@@ -6,6 +6,7 @@ import json
 import os
 import struct
 import time
+import urllib.error
 import urllib.request
 
 import pytest
@@ -49,25 +50,79 @@ def test_manual_toggle_and_final_stop():
     assert auto.state() is TriggerState.CONFIRMED and auto.requires_simulation
 
 
-def _post(url: str) -> dict:
-    req = urllib.request.Request(url, method="POST", data=b"")
-    with urllib.request.urlopen(req, timeout=2) as r:
-        return json.loads(r.read())
+def _post(url: str, token: str | None = None, origin: str | None = None) -> dict:
+    headers = {} if token is None else {"X-Dkmp-Token": token}
+    if origin is not None:
+        headers["Origin"] = origin
+    req = urllib.request.Request(url, method="POST", data=b"", headers=headers)
+    try:
+        with urllib.request.urlopen(req, timeout=2) as r:
+            return json.loads(r.read())
+    except urllib.error.HTTPError as exc:
+        return {"status": exc.code}
 
 
 def test_http_trigger_on_loopback():
     with HttpTrigger(port=0) as t:
         t.arm()
-        with urllib.request.urlopen(t.url + "/state", timeout=2) as r:
+        with urllib.request.urlopen(f"{t.url}/state?token={t.token}", timeout=2) as r:
             assert json.loads(r.read())["state"] == "waiting"
-        assert _post(t.url + "/confirm")["state"] == "confirmed"
-        assert t.wait(0)
-        assert _post(t.url + "/stop")["state"] == "stopped"
+        assert _post(t.url + "/confirm", t.token)["state"] == "confirmed"
+        assert t.wait(0) and not t.dead_man
+        assert _post(t.url + "/stop", t.token)["state"] == "stopped"
+        assert t.stop_cause == "stop_request"
         t.arm()
-        _post(t.url + "/confirm")
-        assert _post(t.url + "/confirm")["state"] == "stopped"  # a second press stops
+        _post(t.url + "/confirm", t.token)
+        assert _post(t.url + "/confirm", t.token)["state"] == "stopped"  # a second press stops
+        assert t.stop_cause == "second_press"
     with pytest.raises(InputError, match="loopback"):
         HttpTrigger(host="0.0.0.0")
+
+
+def test_http_trigger_needs_its_token_and_refuses_web_pages():
+    with HttpTrigger(port=0) as t, HttpTrigger(port=0) as other:
+        t.arm()
+        assert t.token != other.token  # a token per start
+        assert _post(t.url + "/confirm")["status"] == 403  # no token
+        assert _post(t.url + "/confirm", other.token)["status"] == 403  # another start's
+        # A page in a browser on the same machine sends its Origin: refused, token or not.
+        assert _post(t.url + "/confirm", t.token, origin="http://evil.example")["status"] == 403
+        assert t.state() is TriggerState.WAITING
+        assert _post(f"{t.url}/confirm?token={t.token}")["state"] == "confirmed"
+
+
+def test_a_held_http_confirm_stops_when_its_heartbeat_lapses():
+    with HttpTrigger(port=0, hold=True, heartbeat=0.1) as t:
+        assert t.dead_man
+        t.arm()
+        _post(t.url + "/confirm", t.token)
+        for _ in range(5):  # beating: it stays confirmed
+            time.sleep(0.05)
+            _post(t.url + "/beat", t.token)
+            assert t.state() is TriggerState.CONFIRMED
+        lapsed = time.monotonic()
+        assert _eventually(lambda: t.state() is TriggerState.STOPPED, timeout=1.0)
+        assert time.monotonic() - lapsed < 0.1 + 0.1  # within the heartbeat and its watch
+        assert t.stop_cause == "heartbeat_lost"
+
+
+def test_the_key_trigger_confirms_only_on_enter_or_space():
+    """On a terminal (a pty here) every key is a byte: letters and Esc do not confirm, space
+    does; after the confirm any key stops."""
+    master, slave = os.openpty()
+    try:
+        with os.fdopen(slave, "rb", buffering=0) as stream, KeyTrigger(stream) as t:
+            t.arm()
+            os.write(master, b"xq\x1b")
+            time.sleep(0.2)  # read (the trigger polls every 50 ms)
+            assert t.state() is TriggerState.WAITING
+            os.write(master, b" ")
+            assert _eventually(lambda: t.state() is TriggerState.CONFIRMED)
+            os.write(master, b"q")
+            assert _eventually(lambda: t.state() is TriggerState.STOPPED)
+            assert t.stop_cause == "second_press" and not t.dead_man
+    finally:
+        os.close(master)
 
 
 def test_key_trigger_from_a_pipe():

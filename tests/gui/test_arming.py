@@ -243,6 +243,34 @@ def test_a_stopped_retraction_records_its_cause_can_be_retried_and_cut_asks_once
     assert app._attempt == 1
 
 
+def test_a_fault_before_anything_moved_is_shown_and_not_rearmed(live, monkeypatch):
+    """A fault at the first reading (here a force stamped on another clock) holds before any
+    motion: the screen says so and does not arm the plan again by itself."""
+    from dkmp.robot.control.executor import Executor
+    from dkmp.scenario import safety_config
+    from tests.execution.fake_robot import FakeTissueRobot, straight_trajectory
+
+    app, tab = live, _Tab(0)
+
+    def faulting(plan, trigger, allow_ood, watch):
+        robot = FakeTissueRobot()
+        robot.future_at_step = 0
+        executor = Executor(robot, safety_config("phantom"), trigger, confirm_timeout=WAIT)
+        return executor.execute(straight_trajectory(robot.start))
+
+    monkeypatch.setattr(app.source, "execute", faulting)
+    _pick(app, tab, _intended(app))
+    wait_for(lambda: app.armed, WAIT, "the robot to be armed")
+    app._on_confirm(tab.event())
+    wait_for(lambda: app.refusal, WAIT, "the fault to be shown")
+    assert "a bad_stamp fault before anything moved" in app.refusal
+    assert app.phase is Phase.PLANNED and app.outcome is None
+    time.sleep(0.5)
+    assert not app.armed  # not re-armed by itself
+    kinds = [e["kind"] for e in app.log.data["events"]]
+    assert "fault" in kinds and "not_confirmed" not in kinds
+
+
 def test_a_reload_of_the_controlling_tab_keeps_control_and_is_recorded_as_a_reload(
     live, monkeypatch
 ):

@@ -254,10 +254,12 @@ def test_a_failing_watcher_never_stops_a_retraction():
     from dkmp.robot.control.trigger import AutoTrigger
 
     watched = WatchedRobot(robot, broken)
-    out = Executor(watched, safety_config("ex-vivo"), AutoTrigger()).execute(
-        straight_trajectory(robot.start)
-    )
+    with pytest.warns(RuntimeWarning, match="the live view failed") as warned:
+        out = Executor(watched, safety_config("ex-vivo"), AutoTrigger()).execute(
+            straight_trajectory(robot.start)
+        )
     assert out.ok and watched.watch_errors == len(out.times) - 1
+    assert len(warned) == 1  # said once, not per control period
 
 
 # -- pre-filled from a proposal ---------------------------------------------------------------

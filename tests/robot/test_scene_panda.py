@@ -46,6 +46,9 @@ class _Watched:
 def test_panda_stops_at_the_limit_on_both_materials(scenario, specimen, lateral):
     scene, robot = panda_scene(SceneSpec(scenario, specimen, 0.4, grasp_u=0.0, next_u=0.5))
     watched = _Watched(robot)
+    trajectory_sent = []
+    command = robot.command
+    robot.command = lambda p: (trajectory_sent.append(np.array(p, float)), command(p))[1]
     start = robot.tool_pose()[0]
     trajectory = robot.to_base(_curved(scene.grasper_position(), lateral))
     np.testing.assert_allclose(trajectory[0], start, atol=1e-4)
@@ -60,6 +63,12 @@ def test_panda_stops_at_the_limit_on_both_materials(scenario, specimen, lateral)
     assert deviation.max() < 0.002
     assert min(watched.clearance) > 0.3  # far inside the joint limits
     assert scene.penetration() < 0.001
+    # One hold, as the real arm's stop motion: the controller stays on the last commanded
+    # target (holding at the measured tip would drop the tracking preload).
+    last = robot.to_world(trajectory_sent[-1])
+    # Through the base transform and back: roundings of a few 1e-16 m (the measured tip is
+    # 0.1-2 mm away).
+    np.testing.assert_allclose(robot.panda.goal()[0], last, rtol=0, atol=1e-12)
     # The safe hold keeps the tension: the force stays at the limit after the stop.
     scene.step(250)
     held = np.linalg.norm(scene.tissue_force())

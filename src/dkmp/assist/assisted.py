@@ -28,17 +28,16 @@ grasp directly (no approach motion is simulated while the tissue is released); t
 is shifted to start where the arm's controller holds the tool (the robot knows where its
 grasper holds the tissue better than a click does; the predicted shape and endpoint offset are
 kept).  That is the controller's goal, not the measured tip: under the tissue's load the
-measured tip sits some micrometres off the goal, and a first target at the measured tip made
-the goal jump by that in one 2 ms period, which the wrist sensor read as a force kick of up to
-3 N (the tool's inertia).
+measured tip sits off the goal, and a first target there is a jump of the goal that the wrist
+sensor reads as a force kick (the tool's inertia; docs/performance.md).
 
 The trajectory's settling tail is dropped before execution (:func:`trim_settling_tail`): the
 demonstrations end with the tool held still, and the ProMP's Gaussian basis cannot follow that
 sudden stop, so the predicted mean overshoots by a few tenths of a millimetre and swings back
-over its last phases.  Streamed at the executor's speed, that back-swing is a turn of up to 80°
-within a millimetre: the tool's inertia then read as a force jump of 2-5 N on the wrist sensor
-(a ``force_spike`` fault), and the retraction vector of the continuation (the last two points)
-pointed backwards.  Only the back-swing and the slow end of the mean (slower than
+over its last phases.  Streamed at the executor's speed, that back-swing is a sharp turn: the
+tool's inertia reads as a force jump on the wrist sensor (a ``force_spike`` fault), and the
+retraction vector of the continuation (the last two points) points backwards
+(docs/performance.md).  Only the back-swing and the slow end of the mean (slower than
 :data:`TAIL_SPEED_FRACTION` of its peak per phase; together about 0.5 mm before the endpoint)
 are dropped; the executor continues along the retraction vector beyond the end in any case.
 """
@@ -52,6 +51,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from dkmp import _exact
 from dkmp.errors import InputError
 from dkmp.frames import RigidTransform
 from dkmp.robot.control.executor import Executor, Guide
@@ -170,6 +170,9 @@ class Assistance:
         The same in the robot's base frame: what the executor runs.
     predict_seconds : float
         Wall time of the prediction (features, network, ProMP, envelope check).
+    shift_m : float
+        How far the prediction was moved to start at the tool (m): the distance between the
+        clicked grasp and the held tool.  More than the safety's ``max_shift`` is refused.
     """
 
     landmarks: np.ndarray
@@ -177,6 +180,7 @@ class Assistance:
     trajectory_scene: np.ndarray
     trajectory_base: np.ndarray
     predict_seconds: float
+    shift_m: float = 0.0
 
     @property
     def in_distribution(self) -> bool:
@@ -192,6 +196,7 @@ class Assistance:
             "in_distribution": self.in_distribution,
             "verdict": pred.verdict.message(),
             "predict_ms": self.predict_seconds * 1e3,
+            "shift_m": self.shift_m,
             "trajectory_scene": self.trajectory_scene.tolist(),
             "trajectory_base": self.trajectory_base.tolist(),
         }
@@ -358,12 +363,13 @@ class AssistedSurgery:
             trajectory_scene=trajectory,
             trajectory_base=self.base_from_scene.apply(trajectory, frame="scene"),
             predict_seconds=seconds,
+            shift_m=_exact.norm(tool_scene - mean[0]),
         )
 
     def held_position(self) -> np.ndarray:
         """Where the arm's controller holds the tool now (base frame, (3,)): its goal, which
         the measured tip follows within micrometres (see the module docstring)."""
-        return self.robot.to_base(self.robot.panda.goal()[0])
+        return self.robot.commanded_position()
 
     def execute(
         self,
@@ -386,6 +392,13 @@ class AssistedSurgery:
                 assistance.trajectory_base,
                 f"the scene lies outside the model's training envelope "
                 f"({assistance.prediction.verdict.message()})",
+            )
+        if assistance.shift_m > self.safety.max_shift:
+            return executor.refuse(
+                assistance.trajectory_base,
+                f"the prediction starts {assistance.shift_m * 1e3:.1f} mm from the tool (at "
+                f"most {self.safety.max_shift * 1e3:.0f} mm): is the grasp landmark or the "
+                "calibration off?",
             )
         return executor.execute(assistance.trajectory_base)
 

@@ -26,8 +26,8 @@ def main() -> int:
         from dkmp.cli.main import main as run  # all of dkmp's imports, under the handler
 
         status = run()
-    except KeyboardInterrupt:
-        return _interrupt.interrupted(command)
+    except KeyboardInterrupt as exc:
+        return _interrupt.interrupted(command, exc)
     if _interrupt.interrupt_pending():  # it came too late to stop the command (outputs whole)
         return _interrupt.interrupted(command)
     return status

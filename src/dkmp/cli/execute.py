@@ -118,6 +118,7 @@ def run_execute(args: argparse.Namespace) -> int:
 
         policy = default_model(args.scenario, say=lambda text: _say(args, text))
     trigger = make_trigger(args.trigger, port=args.port, pedal=args.pedal)
+    _stop_on_signals()
     try:
         with AssistedSurgery(args.scenario, args.seed, steps=1, calibration=calibration) as surgery:
             observation = surgery.observe()
@@ -132,7 +133,11 @@ def run_execute(args: argparse.Namespace) -> int:
                 f"ms; {verdict.message()}",
             )
             if args.trigger == "http":
-                _say(args, f"confirm: POST {trigger.url}/confirm (a second POST stops)")
+                _say(
+                    args,
+                    f"confirm: POST {trigger.url}/confirm?token={trigger.token} (a second POST "
+                    "stops; so does POST /stop with the token)",
+                )
             elif args.trigger != "auto":
                 _say(args, f"confirm: {trigger.how_to_confirm}")
             outcome = surgery.execute(
@@ -180,6 +185,19 @@ def run_execute(args: argparse.Namespace) -> int:
     if not outcome.moved:
         return EXIT_NOT_EXECUTED
     return 0
+
+
+def _stop_on_signals() -> None:
+    """SIGTERM (a service manager's stop) and SIGHUP (the terminal closed) stop the command
+    like Ctrl-C: the arm holds, then the command ends with the signal's own status."""
+    import signal
+    import threading
+
+    from dkmp import _interrupt
+
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGTERM, signal.SIGHUP):
+            signal.signal(sig, _interrupt.raise_terminated)
 
 
 def _overlay(rgb: np.ndarray, camera, predicted: np.ndarray, executed) -> np.ndarray:

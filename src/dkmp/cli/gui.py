@@ -162,10 +162,6 @@ def _check_source_options(args: argparse.Namespace) -> None:
         raise UsageError("argument --demo: only with --scene")
 
 
-def _interrupt(signum: int, frame: object) -> None:
-    raise KeyboardInterrupt
-
-
 def run_gui(args: argparse.Namespace) -> int:
     """Run ``dkmp gui`` until Ctrl-C (or SIGTERM, SIGHUP): the robot holds, the log records
     the interruption, and the KeyboardInterrupt goes on to dkmp's main (exit status 130)."""
@@ -219,9 +215,11 @@ def run_gui(args: argparse.Namespace) -> int:
     load, label = _model_loader(args, source, say)
     if threading.current_thread() is threading.main_thread():
         # A service manager's stop (SIGTERM) or a closed terminal (SIGHUP) ends it like
-        # Ctrl-C: the robot holds, the log says so, the exit status is 130.
-        signal.signal(signal.SIGTERM, _interrupt)
-        signal.signal(signal.SIGHUP, _interrupt)
+        # Ctrl-C: the robot holds, the log says so; the exit status is the signal's own.
+        from dkmp._interrupt import raise_terminated
+
+        signal.signal(signal.SIGTERM, raise_terminated)
+        signal.signal(signal.SIGHUP, raise_terminated)
     app = SurgeonApp(
         source,
         load,

@@ -241,8 +241,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         except BrokenPipeError:
             _silence_stdout()
             return EXIT_FAILURE
-        except KeyboardInterrupt:
-            return _interrupt.interrupted(command)
+        except KeyboardInterrupt as exc:
+            return _interrupt.interrupted(command, exc)
         except Exception as exc:
             if _caused_by_interrupt(exc):
                 return _interrupt.interrupted(command)

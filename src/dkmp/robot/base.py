@@ -84,6 +84,9 @@ class Robot(abc.ABC):
     """
 
     simulated: bool = False
+    #: The force sensor's bias (N, (3,)) a :meth:`tare` measured, subtracted from every
+    #: :meth:`wrench` reading; None before a tare.
+    bias: np.ndarray | None = None
 
     @property
     @abc.abstractmethod
@@ -120,3 +123,36 @@ class Robot(abc.ABC):
     @abc.abstractmethod
     def health(self) -> RobotHealth:
         """The robot's state (see :class:`RobotHealth`)."""
+
+    def commanded_position(self) -> np.ndarray | None:
+        """Where the robot's controller holds the tool now (base frame, (3,)), or None when
+        it does not say.  The executor's first target is a step from there: after a hold the
+        controller stays on its last target, which under the tissue's load the measured tip
+        does not quite reach.  Default: None (the measured tip is used)."""
+        return None
+
+    def prepare(self, safety) -> None:
+        """Before the first command of a retraction under ``safety``
+        (:class:`dkmp.scenario.SafetyConfig`): a robot that can enforce limits on its own
+        loop sets them here (a real arm's collision thresholds and velocity limit).  Default:
+        nothing."""
+        return None
+
+    def tare(self, samples: int = 25) -> np.ndarray:
+        """Measure the force sensor's bias with the tool free and at rest (no grasp), over
+        ``samples`` control periods, and subtract it from every later reading; returns it
+        (N, (3,)).  Call before the grasp."""
+        if not isinstance(samples, int) or not 1 <= samples <= 10_000:
+            raise ValueError(f"samples: expected 1..10000 readings, got {samples!r}")
+        self.bias = None
+        forces = []
+        for _ in range(samples):
+            forces.append(np.asarray(self.wrench().force, float))
+            self.step()
+        self.bias = np.mean(forces, axis=0)
+        return self.bias.copy()
+
+    def _untared(self, force: np.ndarray) -> np.ndarray:
+        """``force`` less the tare's bias (for the implementations' :meth:`wrench`)."""
+        force = np.asarray(force, float)
+        return force if self.bias is None else force - self.bias

@@ -9,6 +9,7 @@ retraction), and one that sleeps paces a simulation to the wall clock.
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable
 
 import numpy as np
@@ -24,7 +25,8 @@ class WatchedRobot(Robot):
     robot : Robot
     watch : callable
         Called without arguments after each :meth:`step`; its exceptions are counted in
-        :attr:`watch_errors` and otherwise ignored.
+        :attr:`watch_errors` (the first one also warned about, once, as a RuntimeWarning:
+        a failing view is said, not hidden) and otherwise ignored.
     """
 
     def __init__(self, robot: Robot, watch: Callable[[], None]) -> None:
@@ -49,12 +51,32 @@ class WatchedRobot(Robot):
     def command(self, position: np.ndarray) -> None:
         self.robot.command(position)
 
+    @property
+    def bias(self):  # the wrapped robot's tare
+        return self.robot.bias
+
+    def tare(self, samples: int = 25) -> np.ndarray:
+        return self.robot.tare(samples)
+
+    def prepare(self, safety) -> None:
+        self.robot.prepare(safety)
+
+    def commanded_position(self) -> np.ndarray | None:
+        return self.robot.commanded_position()
+
     def step(self) -> None:
         self.robot.step()
         try:
             self.watch()
-        except Exception:  # noqa: BLE001 (a failing view must not stop the retraction)
+        except Exception as exc:  # noqa: BLE001 (a failing view must not stop the retraction)
             self.watch_errors += 1
+            if self.watch_errors == 1:
+                warnings.warn(
+                    f"the live view failed ({type(exc).__name__}: {exc}); the retraction goes "
+                    "on without it",
+                    RuntimeWarning,
+                    stacklevel=2,
+                )
 
     def hold(self) -> None:
         self.robot.hold()

@@ -64,7 +64,7 @@ class SimulatedPanda(Robot):
 
     def wrench(self) -> WrenchReading:
         force, torque = self.panda.wrench("world")
-        return WrenchReading(force @ self._rot, torque @ self._rot, self.panda.time)
+        return WrenchReading(self._untared(force @ self._rot), torque @ self._rot, self.panda.time)
 
     def command(self, position: np.ndarray) -> None:
         self.panda.command(self.to_world(position))
@@ -75,9 +75,15 @@ class SimulatedPanda(Robot):
         else:
             self.panda.step()
 
+    def commanded_position(self) -> np.ndarray:
+        """The controller's goal (base frame): where it holds the tool."""
+        return self.to_base(self.panda.goal()[0])
+
     def hold(self) -> None:
-        position, _ = self.panda.tip_pose()
-        self.panda.command(position)
+        """Stop streaming and keep the last commanded pose, as a real arm's stop motion does
+        (its controller stays on the commanded target; commanding the measured tip instead
+        would drop the controller's preload under the tissue's pull, a step of the tool)."""
+        return None
 
     def health(self) -> RobotHealth:
         h = self.panda.health()

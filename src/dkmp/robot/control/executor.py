@@ -10,9 +10,14 @@ vector between the last two trajectory points."
 What one call of :meth:`Executor.execute` does, in order:
 
 1. **Checks before anything moves** (``refused``): the trajectory is finite, inside the
-   workspace, starts within ``max_start_offset`` of the tool, and the robot is healthy.
+   workspace, starts within ``max_start_offset`` of the tool, the robot is healthy, and its
+   force sensor's bias (from a tare with the tool free) is within ``max_bias``.  A real arm
+   is driven only under a configuration that bounds it (:meth:`SafetyConfig.check_real_robot`)
+   and a hold-to-run confirm (``trigger.dead_man``).
 2. **Waits for the surgeon's confirm** (the trigger).  Nothing is commanded before it
-   (``not_confirmed`` if it does not come).
+   (``not_confirmed`` if it does not come).  The tool is read again after the confirm: the
+   path starts where the tool is then (one that moved more than ``max_start_offset`` while
+   waiting is refused).
 3. **Streams** the path — the trajectory, extended by ``max_extra_distance`` along the
    retraction vector — one target per control period, under a time law within the speed and
    acceleration limits: the speed ramps up and down at most at ``max_acceleration``, brakes to
@@ -20,9 +25,11 @@ What one call of :meth:`Executor.execute` does, in order:
    the force passes ``approach_fraction`` of it (only a stop itself is abrupt).
 4. **Stops** at the first of: the force reaching the limit (``force_limit``, the normal end),
    the end of the extension below the limit (``extension_end``), the trigger taken back
-   (``operator_stop``), or a fault (``fault``, with its kind): a stale, non-finite, spiking or
-   implausible force reading, a deviation of the measured from the commanded tool position, a
-   target or position outside the workspace, a joint-limit approach or other robot fault, or a
+   (``operator_stop``), or a fault (``fault``, with its kind): a stale (old, or not newer
+   than the last), future-stamped, non-finite, spiking or implausible force reading, a force
+   that does not rise along the pull after ``rise_after`` of path, a deviation of the measured
+   from the commanded tool position, a target or position outside the workspace, travel
+   beyond ``max_travel`` from the start, a joint-limit approach or other robot fault, or a
    lost robot (any error of the robot interface).  Every stop is a safe hold: the robot keeps
    its position and the tissue its tension.
 
@@ -130,6 +137,14 @@ class Executor:
                 f"trigger: {type(trigger).__name__} confirms by itself and may drive only a "
                 "simulated robot; use a pedal, key, http or GUI confirm"
             )
+        if not robot.simulated:
+            safety.check_real_robot()
+            if not trigger.dead_man:
+                raise InputError(
+                    f"trigger: {type(trigger).__name__} is pressed once to start; a real arm "
+                    "runs only while a confirm is held (the foot pedal, or an HTTP or GUI hold "
+                    "with its heartbeat)"
+                )
         self.robot, self.safety, self.trigger = robot, safety, trigger
         self.confirm_timeout = confirm_timeout
 
@@ -165,10 +180,23 @@ class Executor:
         s = self.safety
         if not (np.isfinite(reading.force).all() and math.isfinite(reading.stamp)):
             return "nan_force", f"the force reading is not finite ({reading.force.tolist()})"
+        if reading.stamp - now > s.stamp_tolerance:
+            return (
+                "bad_stamp",
+                f"the force reading is stamped {reading.stamp - now:.3f} s after the robot's "
+                f"clock (at most {s.stamp_tolerance} s): does the sensor stamp with another "
+                "clock?",
+            )
         if now - reading.stamp > s.stale_after:
             return (
                 "stale_force",
                 f"the force reading is {now - reading.stamp:.3f} s old (at most {s.stale_after} s)",
+            )
+        if previous is not None and reading.stamp <= previous.stamp:
+            return (
+                "stale_force",
+                f"the force reading's stamp did not advance over a control period "
+                f"({reading.stamp:.4f} s, as the last): a frozen sensor",
             )
         magnitude = reading.magnitude
         if magnitude > s.max_force:
@@ -185,6 +213,25 @@ class Executor:
         return None
 
     # -- execution ----------------------------------------------------------------------------
+
+    def _bias_refusal(self) -> str | None:
+        """Why the force sensor's tare forbids a start, or None: a real arm must have been
+        tared with the tool free, and no tare may have found more than ``max_bias``."""
+        bias = self.robot.bias
+        if bias is None:
+            if self.robot.simulated:
+                return None  # a simulated sensor has no bias to measure
+            return (
+                "the force sensor was not tared: tare it with the tool free (no grasp) before "
+                "the grasp"
+            )
+        size = _exact.norm(np.asarray(bias, float))
+        if size > self.safety.max_bias:
+            return (
+                f"the force sensor's bias is {size:.2f} N with the tool free (at most "
+                f"{self.safety.max_bias} N): check the sensor and its mounting, then tare again"
+            )
+        return None
 
     def execute(self, trajectory: np.ndarray) -> Outcome:
         """Execute one retraction (see the module docstring).
@@ -237,6 +284,8 @@ class Executor:
         refusal = None if trajectory is None else self._refusal(trajectory, tool)
         if refusal is None and not health.ok:
             refusal = f"the robot is not ready: {_health_text(health)}"
+        if refusal is None:
+            refusal = self._bias_refusal()
         if refusal is not None:
             return record.finish("refused", refusal)
 
@@ -247,12 +296,35 @@ class Executor:
                 why = f"stopped before the confirm: {self.trigger.stop_detail or 'no cause given'}"
                 return record.finish("not_confirmed", why, cause=self.trigger.stop_cause)
             return record.finish("not_confirmed", f"no confirm within {self.confirm_timeout} s")
+        # The confirm may have come long after the first reading: start from the tool now.
+        try:
+            now_tool = np.asarray(robot.tool_pose()[0], float)
+            held = robot.commanded_position()
+            robot.prepare(s)
+        except Exception as exc:  # noqa: BLE001 (nothing has moved yet)
+            return record.finish("fault", f"the robot does not answer ({exc})", "robot_lost")
+        moved = _exact.norm(now_tool - tool)
+        if moved > s.max_start_offset:
+            return record.finish(
+                "refused",
+                f"the tool moved {moved * 1e3:.1f} mm while the confirm was awaited (at most "
+                f"{s.max_start_offset * 1e3:.1f} mm): plan again from where it is",
+            )
+        # From the tool as it is now: a first target further than one period's step from it
+        # (the arm bumped while the confirm was awaited) is a speed_limit fault before anything
+        # moves, not a catch-up at the arm's own speed.
+        tool = now_tool
 
         dt = robot.control_period
         # A target may move the tool by at most this per control period (rounding allowed).
         max_step = s.max_speed * dt * (1.0 + 1e-6) + 1e-12
         previous: WrenchReading | None = None
-        commanded = tool
+        # Targets are steps from where the controller holds the tool (its goal after a hold),
+        # or from the measured tip when the robot does not say.
+        commanded = tool if held is None else np.asarray(held, float)
+        # The force along the pull at the start, for the rise check (execute() only: a
+        # demonstrator's or a teleoperator's guide may not pull).
+        rise = _RiseCheck(s, tool) if trajectory is not None and s.rise_after else None
         try:
             guide.begin(tool, dt)
         except Exception as exc:  # noqa: BLE001 (nothing has moved yet)
@@ -291,6 +363,16 @@ class Executor:
                         "workspace",
                         f"the tool at {np.round(position, 4).tolist()} left the workspace",
                     )
+                if fault is None and s.max_travel is not None:
+                    travel = _exact.norm(position - tool)
+                    if travel > s.max_travel:
+                        fault = (
+                            "travel",
+                            f"the tool is {travel * 1e3:.1f} mm from where the retraction "
+                            f"started (at most {s.max_travel * 1e3:.0f} mm)",
+                        )
+                if fault is None and rise is not None:
+                    fault = rise.fault(commanded, reading.force, guide.progress)
                 if fault is not None:
                     return record.finish("fault", fault[1], fault[0])
                 force = reading.magnitude
@@ -340,6 +422,45 @@ class Executor:
             except Exception:  # noqa: BLE001, S110 (hold must be attempted, never raise)
                 pass
             raise
+
+
+class _RiseCheck:
+    """The force along the pull must rise once the tool has been commanded ``rise_after``
+    along its path: ``−F·u`` (``u`` the direction from the start to the commanded point; the
+    tissue pulls the tool back) grows by ``min_rise`` from its value at the start.  Checked
+    once, when the path first passes ``rise_after``; a frozen sensor, a lost grasp and a
+    force in the wrong frame fail it."""
+
+    def __init__(self, safety: SafetyConfig, start: np.ndarray) -> None:
+        self.safety, self.start = safety, np.asarray(start, float)
+        self.first: np.ndarray | None = None
+        self.done = False
+
+    def fault(
+        self, commanded: np.ndarray, force: np.ndarray, progress: float
+    ) -> tuple[str, str] | None:
+        if self.done:
+            return None
+        if self.first is None:
+            self.first = np.asarray(force, float).copy()
+        s = self.safety
+        if progress < s.rise_after:
+            return None
+        self.done = True
+        step = np.asarray(commanded, float) - self.start
+        length = _exact.norm(step)
+        if length <= 0:
+            return None
+        u = step / length
+        rise = float(_exact.dot_last(self.first - np.asarray(force, float), u))
+        if rise >= s.min_rise:
+            return None
+        return (
+            "force_not_rising",
+            f"after {progress * 1e3:.0f} mm of pull the force against it rose by {rise:.2f} N "
+            f"(at least {s.min_rise} N expected): a frozen sensor, a lost grasp or a force in "
+            "the wrong frame",
+        )
 
 
 class Guide(Protocol):
@@ -490,4 +611,5 @@ class _Recorder:
             forces=forces,
             progress=np.array(self.progress),
             stop_cause=cause,
+            bias_N=None if self.robot.bias is None else tuple(float(v) for v in self.robot.bias),
         )

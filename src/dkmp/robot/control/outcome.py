@@ -33,8 +33,11 @@ FAULT_KINDS: dict[str, str] = {
     "nan_force": "the force reading is not finite",
     "force_spike": "the force jumped between two control steps",
     "implausible_force": "the force exceeds what the sensor can plausibly read",
+    "bad_stamp": "the force reading is stamped in the future (a sensor on another clock)",
+    "force_not_rising": "the force did not rise along the pull (frozen sensor, lost grasp)",
     "deviation": "the tool is too far from where it was commanded",
     "workspace": "a target or the tool left the workspace",
+    "travel": "the tool went farther from the retraction's start than max_travel",
     "speed_limit": "a streamed target would move the tool faster than the speed limit",
     "joint_limit": "a joint approached its limit",
     "robot_fault": "the robot reported a fault (singularity, torque limit, ...)",
@@ -79,6 +82,9 @@ class Outcome:
     stop_cause : str or None
         For ``operator_stop`` and ``not_confirmed``: why the confirm was taken back, one of
         :data:`dkmp.robot.control.trigger.STOP_CAUSES` (None otherwise, or not known).
+    bias_N : tuple of 3 float or None
+        The force sensor's bias its tare measured with the tool free and subtracts from every
+        reading (N, base frame); None when it was not tared (a simulated sensor has none).
     """
 
     stop_reason: str
@@ -99,6 +105,7 @@ class Outcome:
     progress: np.ndarray
     frame: str = BASE_FRAME
     stop_cause: str | None = None
+    bias_N: tuple[float, float, float] | None = None
 
     @property
     def ok(self) -> bool:
@@ -137,6 +144,7 @@ class Outcome:
             "fault": self.fault,
             "stop_cause": self.stop_cause,
             "message": self.message,
+            "bias_N": None if self.bias_N is None else list(self.bias_N),
             "ok": self.ok,
             "force_limit_N": self.force_limit_N,
             "final_force_N": self.final_force_N,

@@ -8,23 +8,34 @@ What "taking it back" means depends on the device:
 * a foot pedal (:class:`PedalTrigger`) is held: pressing confirms, **releasing** stops (a
   dead-man switch; most USB foot pedals present themselves as a keyboard, read here as a Linux
   input device by its name);
-* a keyboard key (:class:`KeyTrigger`), an HTTP endpoint on loopback (:class:`HttpTrigger`) and a
-  GUI button (:class:`ManualTrigger`) toggle: the first press confirms, **a second press** stops
-  (a terminal cannot see a key being released);
+* a keyboard key (:class:`KeyTrigger`: Enter or space), an HTTP endpoint on loopback
+  (:class:`HttpTrigger`) and a GUI button (:class:`ManualTrigger`) toggle: the first press
+  confirms, **a second press** stops (a terminal cannot see a key being released);
+* held, with a heartbeat: :class:`HttpTrigger` with ``hold=True`` (and the GUI's hold) runs
+  only while its client keeps beating — a lapse of ``heartbeat`` seconds stops it, like a
+  released pedal;
 * :class:`AutoTrigger` confirms by itself, for simulated runs only (the executor refuses it on a
   real robot).
+
+A real arm runs only under a hold-to-run confirm (:attr:`Trigger.dead_man`): the pedal, or a
+hold with its heartbeat; the toggles would let an operator who looks away leave the arm
+pulling.
 """
 
 from __future__ import annotations
 
 import enum
+import hmac
 import json
 import os
+import secrets
 import select
 import sys
 import threading
+import time
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
+from urllib.parse import parse_qs, urlsplit
 
 from dkmp.errors import InputError
 from dkmp.robot.control.input_events import (
@@ -34,6 +45,9 @@ from dkmp.robot.control.input_events import (
     EventReader,
     find_input_device,
 )
+
+#: The bytes of the keys that confirm a :class:`KeyTrigger`: Enter (LF, CR) and space.
+CONFIRM_KEYS = frozenset(b"\n\r ")
 
 
 class TriggerState(enum.Enum):
@@ -56,6 +70,7 @@ STOP_CAUSES: dict[str, str] = {
     "control_passed": "control passed to another tab",
     "withdrawn": "the plan was withdrawn before it was confirmed (something it depends on changed)",
     "interrupted": "the program was interrupted (Ctrl-C or a stop signal)",
+    "heartbeat_lost": "the held confirm's heartbeat lapsed (the client stopped holding, or hung)",
     "stopped": "stopped by the program that drives the trigger",
 }
 
@@ -66,6 +81,9 @@ class Trigger:
 
     #: Only a simulated robot may be driven by this trigger.
     requires_simulation = False
+    #: Hold-to-run: the motion goes on only while the confirm is held (a pedal, a heartbeat);
+    #: only such a trigger may drive a real arm.
+    dead_man = False
     #: What the surgeon does to confirm, for prompts.
     how_to_confirm = "confirm"
 
@@ -143,6 +161,42 @@ class Trigger:
         self.close()
 
 
+class Heartbeat:
+    """The dead-man part of a held confirm: while confirmed, :meth:`beat` must come at least
+    every ``timeout`` seconds, or ``trigger`` stops (``heartbeat_lost``).  A thread of its own
+    watches, so a hung client stops the arm as surely as a released pedal."""
+
+    def __init__(self, trigger: Trigger, timeout: float) -> None:
+        if not 0.01 <= timeout <= 5.0:
+            raise InputError(f"heartbeat: expected 0.01..5 s, got {timeout!r}")
+        self.trigger, self.timeout = trigger, float(timeout)
+        self._last = time.monotonic()
+        self._closing = threading.Event()
+        self._thread = threading.Thread(target=self._watch, daemon=True, name="dkmp-heartbeat")
+        self._thread.start()
+
+    def beat(self) -> None:
+        self._last = time.monotonic()
+
+    def _watch(self) -> None:
+        # While confirmed it sleeps until the beat is due (not in fixed steps: the stop comes
+        # at the lapse, not up to a step after it); otherwise it looks now and then.
+        while True:
+            if self.trigger.state() is TriggerState.CONFIRMED:
+                left = self._last + self.timeout - time.monotonic()
+                if left < 0:
+                    self.trigger._stop("heartbeat_lost", f"none for {self.timeout - left:.3f} s")
+                    left = self.timeout
+            else:
+                left = self.timeout / 5
+            if self._closing.wait(max(left, 1e-3)):
+                return
+
+    def close(self) -> None:
+        self._closing.set()
+        self._thread.join(timeout=1)
+
+
 class ManualTrigger(Trigger):
     """Confirmed and stopped by calls: the GUI's confirm and stop buttons, and tests."""
 
@@ -173,7 +227,14 @@ class AutoTrigger(ManualTrigger):
 
 class HttpTrigger(Trigger):
     """An HTTP endpoint on loopback: ``POST /confirm`` confirms, ``POST /stop`` (or a second
-    ``POST /confirm``) stops, ``GET /state`` returns ``{"state": ...}``.
+    ``POST /confirm``) stops, ``GET /state`` returns ``{"state": ...}``; with ``hold=True`` the
+    confirm is held: ``POST /beat`` at least every ``heartbeat`` seconds keeps it, a lapse
+    stops it.
+
+    Every request carries the token made at each start (:attr:`token`; header
+    ``X-Dkmp-Token`` or ``?token=``), so no other program can confirm; a request with an
+    ``Origin`` header (every request a web page makes) is refused, so no page open in a
+    browser on the same machine can.  :attr:`url` includes the token.
 
     Parameters
     ----------
@@ -181,29 +242,64 @@ class HttpTrigger(Trigger):
         TCP port on 127.0.0.1 (0 picks a free one; see :attr:`port`).
     host : str
         Only loopback addresses are accepted: a confirm must come from the operator's machine.
+    hold : bool
+        A held confirm with a heartbeat (the only kind a real arm accepts).
+    heartbeat : float
+        Longest gap (s) between two beats of a held confirm.
     """
 
     how_to_confirm = "POST /confirm"
 
-    def __init__(self, port: int = 0, host: str = "127.0.0.1") -> None:
+    def __init__(
+        self, port: int = 0, host: str = "127.0.0.1", hold: bool = False, heartbeat: float = 0.2
+    ) -> None:
         super().__init__()
         if host not in ("127.0.0.1", "localhost", "::1"):
             raise InputError(f"host: the confirm endpoint serves on loopback only, got {host!r}")
+        self.token = secrets.token_urlsafe(16)
+        self.dead_man = bool(hold)
+        self._heartbeat = Heartbeat(self, heartbeat) if hold else None
+        if hold:
+            self.how_to_confirm = (
+                f"POST /confirm, then POST /beat at least every {heartbeat} s while it runs"
+            )
         trigger = self
 
         class Handler(BaseHTTPRequestHandler):
+            def _allowed(self) -> bool:
+                if self.headers.get("Origin") is not None:
+                    self._reply(403, {"error": "requests from a web page are refused"})
+                    return False
+                given = (
+                    self.headers.get("X-Dkmp-Token")
+                    or parse_qs(urlsplit(self.path).query).get("token", [""])[0]
+                )
+                if not hmac.compare_digest(given, trigger.token):
+                    self._reply(403, {"error": "missing or wrong token"})
+                    return False
+                return True
+
             def do_POST(self) -> None:  # noqa: N802 (the stdlib's name)
-                if self.path == "/confirm":
+                if not self._allowed():
+                    return
+                path = urlsplit(self.path).path
+                if path == "/confirm":
+                    if trigger._heartbeat is not None:
+                        trigger._heartbeat.beat()
                     trigger._press()
-                elif self.path == "/stop":
+                elif path == "/stop":
                     trigger._stop("stop_request")
+                elif path == "/beat" and trigger._heartbeat is not None:
+                    trigger._heartbeat.beat()
                 else:
-                    self._reply(404, {"error": f"unknown endpoint {self.path}"})
+                    self._reply(404, {"error": f"unknown endpoint {path}"})
                     return
                 self._reply(200, {"state": trigger.state().value})
 
             def do_GET(self) -> None:  # noqa: N802
-                if self.path != "/state":
+                if not self._allowed():
+                    return
+                if urlsplit(self.path).path != "/state":
                     self._reply(404, {"error": f"unknown endpoint {self.path}"})
                     return
                 self._reply(200, {"state": trigger.state().value})
@@ -234,9 +330,12 @@ class HttpTrigger(Trigger):
 
     @property
     def url(self) -> str:
+        """The endpoint's base address; requests add ``?token=`` :attr:`token`."""
         return f"http://127.0.0.1:{self.port}"
 
     def close(self) -> None:
+        if self._heartbeat is not None:
+            self._heartbeat.close()
         if self._thread.is_alive():
             self._server.shutdown()
             self._server.server_close()
@@ -244,7 +343,8 @@ class HttpTrigger(Trigger):
 
 
 class KeyTrigger(Trigger):
-    """A key of the terminal: Enter (or space) confirms, any key after that stops.
+    """A key of the terminal: Enter (or space) confirms, any key after that stops (other keys
+    before the confirm are ignored: they do not confirm).
 
     Reads the terminal in a thread; works on a TTY (in non-canonical mode, so single keys count)
     and, for scripts, on a pipe (each line is a press).
@@ -276,9 +376,11 @@ class KeyTrigger(Trigger):
             if not data:  # end of input: nobody can confirm or stop any more
                 self._stop("device_lost", "end of input")
                 return
-            # On a terminal every key is a press; from a pipe, every line.
-            presses = len(data) if self._restore is not None else data.count(b"\n")
-            for _ in range(presses):
+            # On a terminal a key is a byte; from a pipe, a line.
+            keys = list(data) if self._restore is not None else [10] * data.count(b"\n")
+            for key in keys:
+                if self.state() is TriggerState.WAITING and key not in CONFIRM_KEYS:
+                    continue  # only Enter and space confirm
                 self._press()
 
     def close(self) -> None:
@@ -293,7 +395,8 @@ class KeyTrigger(Trigger):
 
 
 class PedalTrigger(Trigger):
-    """A USB foot pedal read as a Linux input device: pressed confirms, released stops.
+    """A USB foot pedal read as a Linux input device: pressed confirms, released stops (a
+    dead-man switch: the one confirm besides a heartbeat hold that may drive a real arm).
 
     Parameters
     ----------
@@ -306,6 +409,7 @@ class PedalTrigger(Trigger):
     """
 
     how_to_confirm = "hold the pedal down (releasing it stops)"
+    dead_man = True
 
     def __init__(
         self,
