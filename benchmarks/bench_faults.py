@@ -344,12 +344,15 @@ class _Frozen(_Fault):
         self.name = "frozen value, mid-pull" if mid else "frozen value, from the start"
         self.label = "at 1 N" if mid else "start"
         self.delay = None if mid else 0.0
+        # A value frozen to the last bit is held once frozen_after (2 mm) of commanded path
+        # has shown no change: by design more than GOAL_MM (a live sensor's reading may repeat
+        # for a few samples).  ``second_channel`` says what else would stop it.
         self.why = (
-            "once the rise check has passed, nothing in the executor tells a frozen value "
-            f"from a steady force: only a second channel can; {second_channel}"
-            if mid
-            else "a frozen value with advancing stamps is caught only by the rise check, once "
-            "the commanded path passes rise_after (15 mm)"
+            "the frozen-value check needs frozen_after (2 mm) of commanded path with the "
+            f"reading identical to the last bit; {second_channel}"
+            if second_channel
+            else "the frozen-value check needs frozen_after (2 mm) of commanded path with the "
+            "reading identical to the last bit"
         )
 
     def due(self, run, reading):
@@ -384,8 +387,8 @@ class _ZeroedReading(_Fault):
     delay = ONSET_DELAY
     why = (
         "the sim's wrist sensor has no estimate channel and no flag: a reading that drops to "
-        "zero by less than max_force_step is caught only by the rise check at 15 mm (one "
-        "after the check has passed would not be caught before max_travel)"
+        "zero by less than max_force_step is a frozen value (zeros to the last bit), held after "
+        "frozen_after (2 mm) of commanded path"
     )
 
     def alter(self, run, reading):
@@ -411,7 +414,11 @@ class _NotRising(_Fault):
     name = "force not rising (no grasp)"
     label = "start"
     delay = 0.0
-    why = "the rise check acts once the commanded path passes rise_after (15 mm), by design"
+    why = (
+        "a force that does not rise is held by the rise check at rise_after (15 mm), by "
+        "design; where no grasp reads a force constant to the last bit (the fake: no spring "
+        "and no sensor noise) the frozen-value check holds it first, after frozen_after (2 mm)"
+    )
 
     def __init__(self, lose_grasp) -> None:
         self.lose_grasp = lose_grasp
@@ -792,7 +799,7 @@ def _run(robot_name: str, setup: _Setup, fault: _Fault, paced: bool = False) -> 
 
 def _sim_rows() -> list[_Row]:
     rows = []
-    frozen_mid = _Frozen(True, "the sim arm has none (no estimate, no force stop of its own)")
+    frozen_mid = _Frozen(True, "the sim arm has no second channel (no estimate, no force stop)")
     simple = [_Fault(), _Stale(), _FutureStamp(), _Frozen(False), frozen_mid, _Biased()]
     simple.append(_ZeroedReading())
     for fault in simple:
@@ -816,8 +823,8 @@ def _fake_rows() -> list[_Row]:
     rows = []
     frozen_mid = _Frozen(
         True,
-        f"here the arm's own force stop, on its 1 kHz loop at the limit + {BACKUP_MARGIN:g} N "
-        "(set by the adapter's prepare()), beyond the executor's limit by design",
+        f"behind it the arm's own force stop, on its 1 kHz loop at the limit + {BACKUP_MARGIN:g} "
+        "N (set by the adapter's prepare()), stops a value that freezes with noise on it",
     )
     for fault in (_Fault(), _Stale(), _FutureStamp(), _Frozen(False), frozen_mid, _Biased()):
         rows.append(_run("fake", _fake(), fault))

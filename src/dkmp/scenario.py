@@ -97,6 +97,15 @@ class SafetyConfig:
         holds: a frozen sensor, a lost grasp, a force in the wrong frame.  ``None`` switches
         the check off (the simulated demonstrators' own pulls, whose first centimetres may be
         slack, are not retractions of the assistance).
+    frozen_after : float or None
+        A force vector that stays identical to the last bit over this much commanded path (m)
+        while its stamps advance is a frozen sensor, a fault.  A real wrist sensor's noise and
+        the arm's estimate change the last bits every sample, and along a pull the force
+        changes too (in the simulated demonstrations by at least 0.23 N over the first 15 mm,
+        docs/robot.md), so 2 mm of bit-identical readings is no sensor at work.  This catches
+        a value that freezes mid-pull, which the rise check (checked once, at ``rise_after``)
+        cannot.  ``None`` switches it
+        off (a sensor that quantizes coarsely, e.g. a bare ADC at rest).
     max_bias : float
         Largest sensor bias (N) a tare may find with the tool free (the tool's weight and the
         sensor's drift); more refuses to start (a broken or mis-mounted sensor).
@@ -128,6 +137,7 @@ class SafetyConfig:
     max_travel: float | None = None
     rise_after: float | None = 0.015
     min_rise: float = 0.1
+    frozen_after: float | None = 0.002
     max_bias: float = 10.0
     max_disagreement: float = 5.0
 
@@ -152,7 +162,7 @@ class SafetyConfig:
             ("max_disagreement", 100.0),
         ):
             check_real(name, getattr(self, name), 0.0, high, low_inclusive=False)
-        for name in ("max_travel", "rise_after"):
+        for name in ("max_travel", "rise_after", "frozen_after"):
             if getattr(self, name) is not None:
                 check_real(name, getattr(self, name), 0.0, 1.0, low_inclusive=False)
         check_real("max_force", self.max_force, self.force_limit, 1e4, low_inclusive=False)
@@ -193,6 +203,8 @@ class SafetyConfig:
                 raise InputError(f"safety: {name} = {value} exceeds the real-arm cap {cap}")
         if self.rise_after is None:
             raise InputError("safety: a real arm needs the force-rise check (rise_after)")
+        if self.frozen_after is None:
+            raise InputError("safety: a real arm needs the frozen-sensor check (frozen_after)")
 
     def in_workspace(self, point: tuple[float, float, float]) -> bool:
         """Whether a point (base frame, m) lies inside the workspace box."""

@@ -311,13 +311,24 @@ def test_a_stop_signal_mid_motion_holds_the_arm_before_the_command_ends():
     assert robot.holds == 1 and len(robot.commands) in (30, 31)  # held at the next line
 
 
+def _noisy(force: np.ndarray, step: int) -> np.ndarray:
+    """A sensor's last-bit noise: a reading that never repeats, and never rises."""
+    return force + 1e-4 * np.array([np.sin(step), np.cos(step), 0.0])
+
+
 def test_a_force_that_does_not_rise_along_the_pull_holds_after_the_stated_travel():
-    """No grasp (or a frozen sensor reading zero with fresh stamps): the force never rises."""
+    """No grasp (a live sensor reading noise about zero) or a sensor stuck at the start's
+    value (zero) with fresh stamps: the force never rises."""
     for robot in (FakeTissueRobot(a=0.0, b=0.0), FakeTissueRobot(a=300.0, b=8.0)):
         if robot.a:  # a grasp, but the sensor sticks at the start's value (zero)
             frozen = robot.tissue_force(robot.start)
             robot.tissue_force = lambda position, f=frozen: f
-        out = _run(robot, straight_trajectory(robot.start, length=0.06, n=100))
+            # (the frozen-value check would hold it first, after 2 mm: tested below)
+            safety = {"frozen_after": None}
+        else:
+            robot.tissue_force = lambda position, r=robot: _noisy(np.zeros(3), r.steps)
+            safety = {}
+        out = _run(robot, straight_trajectory(robot.start, length=0.06, n=100), **safety)
         assert out.stop_reason == "fault" and out.fault == "force_not_rising", out.summary()
         assert robot.holds == 1
         # Held at the first control period past 15 mm of commanded path (steps of at most
@@ -326,6 +337,40 @@ def test_a_force_that_does_not_rise_along_the_pull_holds_after_the_stated_travel
         assert 0.015 <= travelled <= 0.015 + 0.025 * 0.002 + 1e-9
     # A soft grasp whose force does rise passes the check (as every simulated demonstration).
     out = _run(FakeTissueRobot(a=300.0, b=8.0))
+    assert out.stop_reason in ("force_limit", "extension_end"), out.summary()
+
+
+@pytest.mark.parametrize("freeze_at", [0.0, 0.02])
+def test_a_reading_frozen_to_the_last_bit_holds_within_frozen_after(freeze_at):
+    """Stamps advance, the value is frozen: from the start (a zero) or mid-pull (1 N or so,
+    past the rise check at 15 mm).  Held within frozen_after (2 mm) of commanded path, plus one
+    control period's step, of the freeze."""
+    robot = FakeTissueRobot(a=300.0, b=8.0)
+    true_force, state = robot.tissue_force, {"frozen": None, "at": None}
+
+    def sensor(position):
+        if state["frozen"] is None and np.linalg.norm(position - robot.start) >= freeze_at:
+            state["frozen"], state["at"] = true_force(position), len(robot.commands)
+        return true_force(position) if state["frozen"] is None else state["frozen"]
+
+    robot.tissue_force = sensor
+    out = _run(robot, straight_trajectory(robot.start, length=0.06, n=100))
+    assert out.stop_reason == "fault" and out.fault == "frozen_force", out.summary()
+    assert robot.holds == 1 and "identical to the last bit" in out.message
+    frozen_from = robot.commands[state["at"] - 1] if state["at"] else robot.start
+    after = np.linalg.norm(robot.commands[-1] - frozen_from)
+    # Steps of at most max_speed × period = 0.05 mm; the freeze is seen one step late.
+    assert 0.002 <= after <= 0.002 + 2 * 0.025 * 0.002 + 1e-9, after
+
+
+def test_a_live_reading_that_repeats_for_less_than_frozen_after_passes():
+    """A quantizing sensor repeats a value for a few samples: no fault under 2 mm of pull."""
+    robot = FakeTissueRobot(a=300.0, b=8.0)
+    true_force = robot.tissue_force
+    # Each value held for 0.5 mm of commanded path (10 steps), then the next.
+    robot.tissue_force = lambda p: true_force(robot.start + np.floor(
+        (p - robot.start) / 5e-4) * 5e-4)  # fmt: skip
+    out = _run(robot)
     assert out.stop_reason in ("force_limit", "extension_end"), out.summary()
 
 

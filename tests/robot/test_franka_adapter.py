@@ -223,18 +223,28 @@ def test_a_singular_configuration_refuses_and_a_disagreement_is_a_fault():
     assert "disagree by 6.0 N" in fault
 
 
-def test_a_sensor_stuck_on_one_value_is_stopped_by_the_arms_own_reaction():
-    # The sensor's driver keeps stamping its last value once the pull reaches 1 N: the
-    # executor sees 1 N for ever; the arm's reaction on its own loop stops at limit + 1 N.
-    stuck: dict = {}
-    arm_box: list = []
+def _stuck_sensor(arm_box: list, jitter: float, stuck: dict):
+    """A sensor driver that keeps stamping its last value once the pull reaches 1 N, with
+    ``jitter`` N of last-bit noise on it (0: identical to the bit)."""
 
     def read():
         arm = arm_box[0]
         force = -arm._applied_force()
         if np.linalg.norm(force) >= 1.0:
             force = stuck.setdefault("value", force)
+            stuck.setdefault("at", arm.clock_now())
+            force = force + jitter * np.array([np.sin(arm.clock_now() * 1e3), 0.0, 0.0])
         return force, np.zeros(3), arm.clock_now()
+
+    return read
+
+
+def test_a_sensor_stuck_on_one_value_is_stopped_by_the_arms_own_reaction():
+    # The sensor's driver keeps sending its last value, with noise on it (so the frozen-value
+    # check cannot tell), once the pull reaches 1 N: the executor sees 1 N for ever; the arm's
+    # reaction on its own loop stops at limit + 1 N.
+    arm_box: list = []
+    read = _stuck_sensor(arm_box, 1e-6, {})
 
     robot, arm, _ = _robot(wrench_source=callable_source(read))
     arm_box.append(arm)
@@ -247,6 +257,24 @@ def test_a_sensor_stuck_on_one_value_is_stopped_by_the_arms_own_reaction():
     assert "the arm's own force stop fired" in out.message
     # The arm stopped within one 1 kHz tick of 3.5 N: 60 N/m × 1.5 × 25 mm/s × 1 ms.
     assert 2.5 + BACKUP_MARGIN <= _true_force(arm) <= 2.5 + BACKUP_MARGIN + 60 * 0.0375 * 0.001
+
+
+def test_a_sensor_stuck_to_the_last_bit_is_held_by_the_executor_within_2_mm():
+    arm_box: list = []
+    stuck: dict = {}
+    robot, arm, _ = _robot(wrench_source=callable_source(_stuck_sensor(arm_box, 0.0, stuck)))
+    arm_box.append(arm)
+    trajectory = robot.tool_pose()[0] + np.linspace(0, 0.09, 80)[:, None] * PULL
+    robot.tare(3)
+    arm.anchor = robot.tool_pose()[0].copy()
+    out = _execute(robot, trajectory)
+    assert out.stop_reason == "fault" and out.fault == "frozen_force", out.summary()
+    assert arm.reactions_fired == 0
+    # From the freeze (1 N) to the hold: 2 mm of commanded path and the arm's own lag.
+    frozen_at = int(np.argmax(np.linalg.norm(out.forces, axis=1) >= 1.0))
+    after = np.linalg.norm(out.positions[-1] - out.positions[frozen_at])
+    assert after <= 0.002 + 0.5e-3, after
+    assert _true_force(arm) < 2.5
 
 
 def test_a_reflex_pending_at_connect_needs_an_acknowledgement():

@@ -20,28 +20,26 @@ from dkmp.errors import (
 )
 
 EXIT_OK = 0
-
-
 EXIT_FAILURE = 1  # a bad input file or value, or a failure while running
-
-
 EXIT_USAGE = 2  # a bad command-line argument (argparse's own status)
-
-
-EXIT_OOD = 3  # predict: refused, the scene lies outside the model's training envelope (or,
-
-
-# with --propose, a proposed landmark is below the confidence threshold)
+# predict: refused, the scene lies outside the model's training envelope (or, with --propose, a
+# proposed landmark is below the confidence threshold); execute: nothing moved (refused, or
+# not confirmed)
+EXIT_OOD = 3
+EXIT_FAULT = 4  # execute: the retraction ended in a fault; the robot holds
 EXIT_INTERRUPTED = _interrupt.EXIT_INTERRUPTED  # 130: Ctrl-C, as a shell reports SIGINT
-
 
 EXIT_STATUS = {
     EXIT_OK: "done",
     EXIT_FAILURE: "bad input file or value, or a failure while running",
     EXIT_USAGE: "bad command-line argument",
     EXIT_OOD: "refused: the scene lies outside what the model was trained on (--allow-ood), "
-    "or a proposed landmark is below the confidence threshold (--accept-low-confidence)",
+    "or a proposed landmark is below the confidence threshold (--accept-low-confidence); "
+    "execute: nothing moved (refused or not confirmed)",
+    EXIT_FAULT: "execute: the retraction ended in a fault, the robot holds",
     EXIT_INTERRUPTED: "interrupted",
+    129: "execute, gui: SIGHUP (the robot held first)",
+    143: "execute, gui: SIGTERM (the robot held first)",
 }
 
 
@@ -71,9 +69,11 @@ MESSAGE_MAX_CHARS = 1000  # an error message longer than this is cut
 EPILOG = (
     "exit status: 0 done; 1 bad input file or value, or a failure while running (one line on "
     "stderr naming the option or file; --debug adds the traceback); 2 bad command-line argument; "
-    "3 predict refused a scene outside the model's training envelope (--allow-ood); "
-    "130 interrupted. Outputs are written whole or not at all; an existing output is replaced "
-    "only with --force; an output may not be, contain or lie among the files of an input, and a "
+    "3 predict refused a scene outside the model's training envelope (--allow-ood), or execute "
+    "did not move (refused or not confirmed); 4 execute ended in a fault (the robot holds); "
+    "130 interrupted; 143 and 129 SIGTERM and SIGHUP of execute and gui (the robot held "
+    "first). Outputs are written whole or not at all; an existing output is replaced only with "
+    "--force; an output may not be, contain or lie among the files of an input, and a "
     "directory is replaced only if dkmp wrote everything in it."
 )
 

@@ -19,10 +19,11 @@ from pathlib import Path
 
 import numpy as np
 
-#: Exit status of a retraction that ended in a fault (the robot is in a safe hold).
-EXIT_FAULT = 4
-#: ... and of one that never moved: refused (e.g. out of distribution) or not confirmed.
-EXIT_NOT_EXECUTED = 3
+from dkmp.cli.args import EXIT_FAULT, EXIT_OOD
+
+#: Exit status of a retraction that never moved: refused (e.g. out of distribution) or not
+#: confirmed (a fault ends with :data:`dkmp.cli.args.EXIT_FAULT`, the robot in a safe hold).
+EXIT_NOT_EXECUTED = EXIT_OOD
 
 
 def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:

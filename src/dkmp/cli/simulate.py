@@ -53,7 +53,7 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
         "--store-models",
         action="store_true",
         help="store each demonstration's compiled MuJoCo model (MJB with the state as a "
-        "keyframe; adds about 0.3 MB per demonstration)",
+        "keyframe; adds 0.45-0.84 MB per demonstration, docs/simulation.md)",
     )
     p.set_defaults(func=run_simulate)
     return p

@@ -186,26 +186,27 @@ class Execution:
                 return
             self.outcome = outcome
             self.trigger = None
-            self.phase = Phase.EXECUTED
             self._cut_asked = False
             if self.propose:  # confirmed and executed: the liver bed's lowest point is known
                 self._known_start = np.asarray(plan.landmarks[0], float).copy()
             received, self._stop_received = self._stop_received, None
-        if received is not None and outcome.stop_reason == "operator_stop":
-            latency = {
-                "cause": outcome.stop_cause,
-                "server_to_hold_ms": round((held - received) * 1e3, 1),
-            }
-            self.stop_latencies.append(latency)
-            self.log.event(
-                "stop",
-                f"the robot held {latency['server_to_hold_ms']:.0f} ms after the stop reached "
-                "the server",
-            )
-        self._log_plan(outcome)
-        if outcome.stop_cause == "tab_closed":
-            with self._lock:
+            if received is not None and outcome.stop_reason == "operator_stop":
+                latency = {
+                    "cause": outcome.stop_cause,
+                    "server_to_hold_ms": round((held - received) * 1e3, 1),
+                }
+                self.stop_latencies.append(latency)
+                self.log.event(
+                    "stop",
+                    f"the robot held {latency['server_to_hold_ms']:.0f} ms after the stop "
+                    "reached the server",
+                )
+            # Logged before the phase changes: whoever sees EXECUTED (a test, the tour, a
+            # second tab) finds the retraction's record and its stop latency already there.
+            self._log_plan(outcome)
+            if outcome.stop_cause == "tab_closed":
                 self._stopped_by_tab = (trigger, outcome, self._entry)
+            self.phase = Phase.EXECUTED
         self._show_outcome(outcome)
         try:  # the scene under tension, as the camera sees it now
             self._show_view(self.source.observe(), new_step=False)

@@ -325,6 +325,7 @@ class Executor:
         # The force along the pull at the start, for the rise check (execute() only: a
         # demonstrator's or a teleoperator's guide may not pull).
         rise = _RiseCheck(s, tool) if trajectory is not None and s.rise_after else None
+        frozen = _FrozenCheck(s.frozen_after) if trajectory is not None and s.frozen_after else None
         try:
             guide.begin(tool, dt)
         except Exception as exc:  # noqa: BLE001 (nothing has moved yet)
@@ -371,6 +372,8 @@ class Executor:
                             f"the tool is {travel * 1e3:.1f} mm from where the retraction "
                             f"started (at most {s.max_travel * 1e3:.0f} mm)",
                         )
+                if fault is None and frozen is not None:
+                    fault = frozen.fault(reading.force, guide.progress)
                 if fault is None and rise is not None:
                     fault = rise.fault(commanded, reading.force, guide.progress)
                 if fault is not None:
@@ -422,6 +425,32 @@ class Executor:
             except Exception:  # noqa: BLE001, S110 (hold must be attempted, never raise)
                 pass
             raise
+
+
+class _FrozenCheck:
+    """The force vector must change, in some bit, within ``frozen_after`` of commanded path
+    (see :class:`dkmp.scenario.SafetyConfig`): a reading identical to the last bit over that
+    much pull comes from a sensor that has stopped measuring, whatever its stamps say."""
+
+    def __init__(self, frozen_after: float) -> None:
+        self.frozen_after = frozen_after
+        self.value: np.ndarray | None = None
+        self.since = 0.0
+
+    def fault(self, force: np.ndarray, progress: float) -> tuple[str, str] | None:
+        force = np.asarray(force, float)
+        if self.value is None or not np.array_equal(force, self.value):
+            self.value, self.since = force.copy(), progress
+            return None
+        frozen_for = progress - self.since
+        if frozen_for < self.frozen_after:
+            return None
+        return (
+            "frozen_force",
+            f"the force reading stayed {np.round(force, 3).tolist()} N, identical to the last "
+            f"bit, over {frozen_for * 1e3:.1f} mm of pull (a changing reading expected within "
+            f"{self.frozen_after * 1e3:.1f} mm): a frozen sensor",
+        )
 
 
 class _RiseCheck:

@@ -34,6 +34,7 @@ FAULT_KINDS: dict[str, str] = {
     "force_spike": "the force jumped between two control steps",
     "implausible_force": "the force exceeds what the sensor can plausibly read",
     "bad_stamp": "the force reading is stamped in the future (a sensor on another clock)",
+    "frozen_force": "the force stayed identical to the last bit along the pull (frozen sensor)",
     "force_not_rising": "the force did not rise along the pull (frozen sensor, lost grasp)",
     "deviation": "the tool is too far from where it was commanded",
     "workspace": "a target or the tool left the workspace",
