@@ -205,6 +205,8 @@ def record(
     wrench_rate: int = 4,
     image: str = "raw",
     idle: int = DEMO_GAP,
+    snapshot_at: int = -NS // 10,
+    hand_tf: bool = True,
 ) -> Recorded:
     """The messages of a session in which ``demos`` were recorded one after the other.
 
@@ -220,6 +222,11 @@ def record(
     image : "raw", "png" or "jpeg"
     idle : int
         Nanoseconds between demonstrations (the pedal is up, nothing moves).
+    snapshot_at : int
+        Nanoseconds from the pedal press to the camera snapshot (negative: before it).
+    hand_tf : bool
+        False: no ``/tf`` for the hand (an arm driven by franky or libfranka publishes only the
+        tool's pose topic); the static mounts stay.
     """
     out = [
         Message("/tf_static", "tf2_msgs/msg/TFMessage", T0, tf_msg([(T0, *CAMERA_POSE)])),
@@ -237,8 +244,8 @@ def record(
     r_sensor = quat_matrix(SENSOR_MOUNT[3])
     for demo in demos:
         stamps = start + np.round(demo.time * NS).astype(np.int64)
-        # Snapshots shortly before the pedal goes down (the last ones at or before the start).
-        snap = start - NS // 10
+        # The snapshot: by default shortly before the pedal goes down.
+        snap = start + snapshot_at
         rgb = demo.image
         img = image_msg(snap, rgb) if image == "raw" else compressed_msg(snap, rgb, image)
         img_type = "sensor_msgs/msg/Image" if image == "raw" else "sensor_msgs/msg/CompressedImage"
@@ -259,14 +266,15 @@ def record(
         for k, stamp in enumerate(stamps):
             r_hand = quat_matrix(rotations[k])
             hand = demo.positions[k] - r_hand @ tip
-            out.append(
-                Message(
-                    "/tf",
-                    "tf2_msgs/msg/TFMessage",
-                    int(stamp),
-                    tf_msg([(int(stamp), BASE, "panda_hand", hand, rotations[k])]),
+            if hand_tf:
+                out.append(
+                    Message(
+                        "/tf",
+                        "tf2_msgs/msg/TFMessage",
+                        int(stamp),
+                        tf_msg([(int(stamp), BASE, "panda_hand", hand, rotations[k])]),
+                    )
                 )
-            )
             if pose_via == "topic":
                 msg = pose_msg(int(stamp), BASE, demo.positions[k], rotations[k])
                 out.append(Message("/tool_pose", "geometry_msgs/msg/PoseStamped", int(stamp), msg))

@@ -192,14 +192,31 @@ def test_transform_not_known_at_the_time(setup_factory):
     )
 
 
-def test_no_image_before_a_demonstration_is_a_logged_skip(setup_factory, demos):
+def test_no_image_near_a_demonstration_is_a_logged_skip(setup_factory, demos):
     first_image_only_late = drop("/zed2/image", keep=lambda i, m: i == 1)
     s = setup_factory(edit=first_image_only_late)
     result = import_bag(s.bag, s.topics)
     assert [d.extra["bag_index"] for d in result.dataset.demos] == [1]
-    assert "demonstration 0: no /zed2/image message at or before its start 1.000 s" in (
-        result.skipped[0].reason
+    assert (
+        "demonstration 0: no /zed2/image message from 2 s before to 0.5 s after its start "
+        "1.000 s ([snapshot] before/after)"
+    ) in result.skipped[0].reason
+
+
+def test_an_image_from_before_the_previous_demonstrations_end_is_never_taken(setup_factory, demos):
+    """The second demonstration's own snapshot is lost: the first one's (taken before the
+    first retraction, within the window's 2 s only if the window ignored the first's end) must
+    not stand in for it."""
+    second_image_lost = drop("/zed2/image", keep=lambda i, m: i == 0)
+    s = setup_factory(
+        edit=second_image_lost,
+        topic_map=TOPIC_MAP + "\n[snapshot]\nbefore = 60.0\nafter = 0.5\n",
     )
+    result = import_bag(s.bag, s.topics)
+    assert [d.extra["bag_index"] for d in result.dataset.demos] == [0]
+    reason = result.skipped[0].reason
+    assert "demonstration 1: no /zed2/image message from 60 s before to 0.5 s after" in reason
+    assert "after the previous one's end 4.720 s" in reason
 
 
 def test_labels_must_cover_every_demonstration(setup_factory, demos):

@@ -21,6 +21,7 @@ from float_bounds import U64, assert_within  # noqa: E402
 
 from dkmp import __version__  # noqa: E402
 from dkmp.data.importers.rosbag import import_bag  # noqa: E402
+from dkmp.errors import DatasetError  # noqa: E402
 
 STORAGES = ("sqlite3", "mcap")
 TF_POSE_MAP = TOPIC_MAP.replace('topic = "/tool_pose"', 'tf_frame = "grasper_tip"')
@@ -59,6 +60,45 @@ def test_round_trip_equals_the_original(setup_factory, demos, storage, pose_via)
     assert len(result.dataset) == len(demos) == 2
     for imported, original in zip(result.dataset.demos, demos):
         assert_same(imported, original)
+
+
+@pytest.mark.parametrize("storage", STORAGES)
+def test_a_pose_topic_stands_for_a_moving_frame_of_the_tf_tree(setup_factory, demos, storage):
+    """No /tf for the hand: the tool's PoseStamped topic (of grasper_tip, in the base frame)
+    is the tree's moving frame through [pose] child_frame; the wrench, in ft_sensor, hangs off
+    the hand in /tf_static (panda_hand → ft_sensor, panda_hand → grasper_tip), which the
+    importer turns round under grasper_tip."""
+    topic_map = TOPIC_MAP.replace(
+        'topic = "/tool_pose"\n', 'topic = "/tool_pose"\nchild_frame = "grasper_tip"\n'
+    )
+    s = setup_factory(storage=storage, hand_tf=False, topic_map=topic_map)
+    result = import_bag(s.bag, s.topics)
+    assert result.skipped == [] and len(result.dataset) == 2
+    for imported, original in zip(result.dataset.demos, demos):
+        assert_same(imported, original)
+    # Without child_frame the trees stay apart, and the error says what to do.
+    s = setup_factory(storage=storage, hand_tf=False)
+    with pytest.raises(DatasetError, match=r"separate tf trees .*name it with \[pose\] child_fr"):
+        import_bag(s.bag, s.topics)
+
+
+@pytest.mark.parametrize("storage", STORAGES)
+def test_a_snapshot_just_after_the_press_belongs_to_its_own_demonstration(
+    setup_factory, demos, storage
+):
+    """The camera snapshot 0.3 s after each pedal press: each demonstration gets its own image
+    and cloud (not the previous one's), and the provenance says which and how far off."""
+    s = setup_factory(storage=storage, snapshot_at=3 * bagkit.NS // 10)
+    result = import_bag(s.bag, s.topics)
+    assert result.skipped == [] and len(result.dataset) == 2
+    for imported, original in zip(result.dataset.demos, demos):
+        assert_same(imported, original)
+    picks = result.dataset.metadata["demos"]
+    assert [d["image_offset_s"] for d in picks] == [0.3, 0.3]
+    assert [d["cloud_offset_s"] for d in picks] == [0.3, 0.3]
+    assert [d["image_stamp_ns"] for d in picks] == [w[0] + 3 * bagkit.NS // 10
+                                                    for w in s.recorded.windows]  # fmt: skip
+    assert result.dataset.metadata["snapshot"] == {"before_s": 2.0, "after_s": 0.5}
 
 
 @pytest.mark.parametrize("storage", STORAGES)

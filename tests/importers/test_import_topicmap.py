@@ -86,6 +86,16 @@ BAD_MAPS = [
     ),
     (edit('[cloud]\ntopic = "/zed2/cloud"', "[cloud]"), r"key 'cloud.topic': missing"),
     (TOPIC_MAP + "[pose.extra]\n", r"unknown key 'pose.extra'"),
+    (
+        TOPIC_MAP.replace('topic = "/tool_pose"', 'tf_frame = "grasper_tip"\nchild_frame = "ee"'),
+        r"key 'pose.child_frame': only a pose 'topic' has a child_frame",
+    ),
+    (
+        edit('topic = "/tool_pose"', 'topic = "/tool_pose"\nchild_frame = 3'),
+        r"key 'pose.child_frame': expected",
+    ),
+    (TOPIC_MAP + "[snapshot]\nbefore = -1\n", r"key 'snapshot.before': expected a number >= 0"),
+    (TOPIC_MAP + "[snapshot]\nafter = 1\nlate = 2\n", r"unknown key 'snapshot.late'"),
     (TOPIC_MAP.replace("[pose]", "[pose"), r"not valid TOML"),
 ]
 

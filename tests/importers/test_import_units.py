@@ -68,6 +68,39 @@ def test_chained_lookup_interpolates_and_meets_at_the_common_ancestor():
     assert buf.dynamic_stamps("camera", "tip").tolist() == [0, NS]
 
 
+def test_a_moving_frame_from_a_pose_topic_turns_its_static_tree_round():
+    """flange → ee static (ee the child), and the pose topic gives ee in base: the flange ends
+    up under ee with the inverse mount, and a point of the flange maps through both."""
+    buf = TransformBuffer(BagClock(0), tolerance=0.05)
+    mount_q = yaw_q(np.array([np.pi / 2]))[0]
+    buf.add_static("flange", "ee", [0.0, 0.0, 0.1], mount_q, "/tf_static")
+    buf.add_static("flange", "sensor", [0.0, 0.0, 0.02], [0, 0, 0, 1], "/tf_static")
+    stamps = np.array([0, NS])
+    buf.add_moving_frame(
+        "base", "ee", stamps, np.array([[0.5, 0.0, 0.3]] * 2), yaw_q(np.zeros(2)), "/pose", NS
+    )
+    # The sensor origin in base: ee at (0.5, 0, 0.3) unrotated; flange = ee ∘ mount⁻¹, so the
+    # sensor (0.02 above the flange) sits 0.1 - 0.02 = 0.08 below ee (the mount's yaw leaves z).
+    rot, trans = buf.lookup("base", "sensor", np.array([NS // 2]))
+    # Three float64 compositions of unit rotations and coordinates under 1 m (cos(π/2) is
+    # 6e-17, not 0): each entry within a few rounding units; 16 u₆₄ leaves room.
+    np.testing.assert_allclose(trans[0], [0.5, 0.0, 0.22], rtol=0, atol=16 * U64)
+    np.testing.assert_allclose(rot[0], quaternion_matrix(yaw_q(np.array([-np.pi / 2])))[0],
+                               rtol=0, atol=16 * U64)  # fmt: skip
+    with pytest.raises(DatasetError, match=r"frame 'tool' already moves in /tf \(through 'hand'"):
+        buf.add_dynamic("base2", "hand", stamps, np.zeros((2, 3)), yaw_q(np.zeros(2)), "/tf", NS)
+        buf.add_static("hand", "tool", [0, 0, 0], [0, 0, 0, 1], "/tf_static")
+        buf.add_moving_frame("base", "tool", stamps, np.zeros((2, 3)), yaw_q(np.zeros(2)),
+                             "/pose", NS)  # fmt: skip
+    loop = TransformBuffer(BagClock(0), tolerance=0.05)
+    loop.add_static("flange", "ee", [0.0, 0.0, 0.1], mount_q, "/tf_static")
+    loop.add_static("flange", "sensor", [0.0, 0.0, 0.02], [0, 0, 0, 1], "/tf_static")
+    with pytest.raises(DatasetError, match=r"'sensor' and 'ee' are already in one tf tree"):
+        loop.add_moving_frame("sensor", "ee", stamps, np.zeros((2, 3)), yaw_q(np.zeros(2)),
+                              "/pose", NS)  # fmt: skip
+    loop.lookup("flange", "ee", np.array([0]))  # the tree is untouched by the refusal
+
+
 def test_tf_errors_name_frames_and_times():
     buf = TransformBuffer(BagClock(0), tolerance=0.05)
     buf.add_dynamic(

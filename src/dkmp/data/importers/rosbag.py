@@ -10,8 +10,9 @@ file (it writes nothing; ``dkmp import-bag`` hands its result to the atomic
    each topic's stamps (order, clock jumps);
 4. the bag is cut into demonstrations (trigger presses or time ranges); each is resampled onto
    one clock in the base frame (gaps inside it are clock jumps; an empty one is skipped, logged);
-5. pass two picks, for each demonstration, the last image and point cloud stamped at or before
-   its start, decoding only those;
+5. pass two picks, for each demonstration, the image and point cloud stamped nearest its start
+   within the ``[snapshot]`` window (2 s before to 0.5 s after, by default) and after the previous
+   demonstration's end, decoding only those (which ones goes into the provenance);
 6. every demonstration is validated, and the provenance goes into the set's metadata.
 
 ``rosbags`` is imported here only inside functions, so importing this module is cheap.
@@ -52,8 +53,8 @@ log = logging.getLogger(__name__)
 #: Storage formats by the suffix of the bag's storage file.
 STORAGE_SUFFIXES: dict[str, str] = {".db3": "sqlite3", ".mcap": "mcap"}
 
-#: How much later than a demonstration's start an image or cloud stamped before it may have
-#: been written to the bag (transport and processing latency); pass two reads up to there.
+#: How much later than the end of a snapshot window an image or cloud stamped inside it may
+#: have been written to the bag (transport and processing latency); pass two reads up to there.
 SNAPSHOT_LATENCY_NS = 5 * NS
 
 #: The topic-map key that names each role's topic, for messages.
@@ -327,7 +328,34 @@ def _transform_buffer(rec: _Recorded, tmap: TopicMap, clock: BagClock) -> Transf
             tmap.tf.dynamic,
             gap_limit(stamps, tmap.checks),
         )
+    if tmap.pose.child_frame is not None:
+        _add_pose_frame(buffer, rec, tmap, clock)
     return buffer
+
+
+def _add_pose_frame(buffer: TransformBuffer, rec: _Recorded, tmap: TopicMap, clock: BagClock):
+    """The pose topic as the moving frame ``[pose] child_frame`` of the tf tree."""
+    topic, child = tmap.pose.topic, tmap.pose.child_frame
+    samples = _samples(rec.pose, topic, tmap, clock)
+    if samples.stamps.size == 0:
+        raise DatasetError(f"{topic}: no pose messages for child_frame '{child}'")
+    if tmap.pose.frame is not None:
+        parents = [tmap.pose.frame]
+    else:
+        parents = sorted(set(samples.frames.tolist()))
+        if "" in parents:
+            raise DatasetError(
+                f"{topic}: a pose with an empty header.frame_id; set [pose] frame in "
+                f"{tmap.path.name} to make the poses the transforms of '{child}'"
+            )
+        if len(parents) > 1:
+            raise DatasetError(
+                f"{topic}: the poses' frame changes over time ({', '.join(parents)}); as the "
+                f"transforms of '{child}' they need one (tf allows one parent)"
+            )
+    buffer.add_moving_frame(
+        parents[0], child, samples.stamps, samples.values, samples.rotations, topic, samples.limit
+    )
 
 
 def _samples(rows: _Rows, name: str, tmap: TopicMap, clock: BagClock) -> Samples:
@@ -363,34 +391,39 @@ def _segments(rec: _Recorded, tmap: TopicMap, clock: BagClock, bag: Path) -> lis
 
 
 def _read_snapshots(
-    session: _Session, topic: str, starts: np.ndarray
+    session: _Session, topic: str, starts: np.ndarray, earliest: np.ndarray
 ) -> list[tuple[int, Any] | None]:
-    """For each start (ns), the ``(stamp, message)`` of the last message of ``topic`` stamped at
-    or before it, or None. Only the chosen messages are deserialised: a bag's clouds are large."""
+    """For each start (ns), the ``(stamp, message)`` of the message of ``topic`` stamped nearest
+    it within the map's ``[snapshot]`` window (``before`` s before to ``after`` s after; of two
+    as near, the earlier) and not before ``earliest`` (the previous demonstration's end), or
+    None. Only the chosen messages are deserialised: a bag's clouds are large."""
     tmap = session.tmap
-    best = np.full(starts.shape[0], -1, dtype=np.int64)
-    chosen: list[tuple[int, bytes] | None] = [None] * starts.shape[0]
+    low = np.maximum(starts - int(round(tmap.snapshot.before * NS)), earliest)
+    high = starts + int(round(tmap.snapshot.after * NS))
+    best = [(np.inf, 0)] * starts.shape[0]  # (|stamp - start|, stamp) of the pick so far
+    chosen: list[tuple[int, int, bytes] | None] = [None] * starts.shape[0]
     stamps = []
-    stop = int(starts.max()) + SNAPSHOT_LATENCY_NS + 1
+    stop = int(high.max()) + SNAPSHOT_LATENCY_NS + 1
     for index, (_, received, raw) in enumerate(session.messages({topic}, stop)):
         if len(raw) < 12:
             raise DatasetError(f"{topic}: message {index} is truncated ({len(raw)} bytes)")
         stamp = m.header_stamp_ns(raw) if tmap.stamps == "header" else received
         stamps.append(stamp)
-        for d in np.flatnonzero((starts >= stamp) & (best <= stamp)):
-            best[d] = stamp
-            chosen[d] = (index, raw)
+        for d in np.flatnonzero((low <= stamp) & (stamp <= high)):
+            key = (abs(stamp - int(starts[d])), stamp)
+            if key < best[d]:
+                best[d], chosen[d] = key, (stamp, index, raw)
     order_stamps(np.array(stamps, dtype=np.int64), topic, tmap.checks, session.clock)
     decoded: dict[int, Any] = {}
     out: list[tuple[int, Any] | None] = []
-    for d, pick in enumerate(chosen):
+    for pick in chosen:
         if pick is None:
             out.append(None)
             continue
-        index, raw = pick
+        stamp, index, raw = pick
         if index not in decoded:
             decoded[index] = session.decode(raw, topic, index)
-        out.append((int(best[d]), decoded[index]))
+        out.append((stamp, decoded[index]))
     return out
 
 
@@ -484,17 +517,27 @@ def _motions(
 
 
 def _attach_snapshots(
-    session: _Session, kept: list[_Kept], skipped: list[SkippedDemo]
+    session: _Session,
+    kept: list[_Kept],
+    segments: list[tuple[int, int]],
+    skipped: list[SkippedDemo],
 ) -> list[_Kept]:
-    """Give each demonstration its image and cloud; skip (logged) those that have none."""
-    tmap = session.tmap
+    """Give each demonstration its image and cloud (:func:`_read_snapshots`); skip (logged)
+    those that have none in their window."""
+    tmap, clock = session.tmap, session.clock
     if not kept:
         return kept
     starts = np.array([k.motion.ticks[0] for k in kept], dtype=np.int64)
+    # Never a snapshot from before the previous demonstration (kept or not) had ended.
+    ends = [stop for _, stop in segments]
+    earliest = np.array(
+        [ends[k.index - 1] + 1 if k.index > 0 else np.iinfo(np.int64).min for k in kept],
+        dtype=np.int64,
+    )
     for role, topic in (("image", tmap.image), ("cloud", tmap.cloud)):
         if topic is None:
             continue
-        for k, pick in zip(kept, _read_snapshots(session, topic, starts)):
+        for k, pick in zip(kept, _read_snapshots(session, topic, starts, earliest)):
             if pick is None:
                 continue
             stamp, msg = pick
@@ -503,13 +546,19 @@ def _attach_snapshots(
             else:
                 k.cloud = (stamp, _cloud(msg, stamp, topic, tmap.base_frame, session.buffer))
     out = []
-    for k in kept:
+    snap = tmap.snapshot
+    for k, low in zip(kept, earliest):
         missing = [
             t for t, got in ((tmap.image, k.image), (tmap.cloud, k.cloud)) if t and got is None
         ]
         if missing:
-            at = session.clock.at(k.motion.ticks[0])
-            reason = f"demonstration {k.index}: no {missing[0]} message at or before its start {at}"
+            start = k.motion.ticks[0]
+            reason = (
+                f"demonstration {k.index}: no {missing[0]} message from {snap.before:g} s before "
+                f"to {snap.after:g} s after its start {clock.at(start)}"
+                + (f", after the previous one's end {clock.at(low - 1)}" if k.index > 0 else "")
+                + " ([snapshot] before/after)"
+            )
             skipped.append(SkippedDemo(k.index, reason))
             continue
         out.append(k)
@@ -581,9 +630,19 @@ def _provenance(session: _Session, kept: list[_Kept], skipped: list[SkippedDemo]
                 "stop_ns": int(k.motion.ticks[-1]),
                 "start_s": clock.seconds(k.motion.ticks[0]),
                 "stop_s": clock.seconds(k.motion.ticks[-1]),
+                **{
+                    f"{role}_{key}": value
+                    for role, pick in (("image", k.image), ("cloud", k.cloud))
+                    if pick is not None
+                    for key, value in (
+                        ("stamp_ns", int(pick[0])),
+                        ("offset_s", (int(pick[0]) - int(k.motion.ticks[0])) / NS),
+                    )
+                },
             }
             for k in kept
         ],
+        "snapshot": {"before_s": tmap.snapshot.before, "after_s": tmap.snapshot.after},
         "skipped": [{"bag_index": s.index, "reason": s.reason} for s in skipped],
         "topic_map": {"file": str(tmap.path), "content": tmap.content},
         "labels": {"file": str(session.labels.path), "content": session.labels.content},
@@ -644,8 +703,17 @@ def _import(bag: Path, tmap: TopicMap, labels: Labels) -> BagImport:
         poses, forces = _sources(session, rec)
         segments = _segments(rec, tmap, session.clock, bag)
         _check_label_keys(labels, len(segments), tmap)
-        kept = _motions(session, segments, poses, forces, skipped)
-        kept = _attach_snapshots(session, kept, skipped)
+        try:
+            kept = _motions(session, segments, poses, forces, skipped)
+            kept = _attach_snapshots(session, kept, segments, skipped)
+        except DatasetError as exc:
+            pose = tmap.pose
+            if "separate tf trees" in str(exc) and pose.child_frame is None and pose.topic:
+                raise DatasetError(
+                    f"{exc}; if {tmap.pose.topic} is the pose of a frame of one of them (the "
+                    "flange or EE, with no /tf of its own), name it with [pose] child_frame"
+                ) from None
+            raise
         skipped.sort(key=lambda s: s.index)
         for s in skipped:
             log.warning("%s: skipped %s", bag.name, s.reason)

@@ -123,6 +123,49 @@ class TransformBuffer:
         edge = _Edge(parent, topic, np.asarray(stamps), np.asarray(translations, float), q, max_gap)
         self._add(child, edge)
 
+    def add_moving_frame(
+        self,
+        parent: str,
+        child: str,
+        stamps: np.ndarray,
+        translations: np.ndarray,
+        rotations: np.ndarray,
+        topic: str,
+        max_gap: int,
+    ) -> None:
+        """Add the poses of ``child`` in ``parent`` from a pose topic as a dynamic edge.
+
+        Unlike a ``/tf`` edge, ``child`` may already have a parent through ``/tf_static``
+        (``panda_link8 → panda_EE`` when the pose topic is the EE's): the static edges from
+        ``child`` up to its root are then turned round (each inverted), so that
+        ``child`` hangs off ``parent`` and its static tree off ``child``.  A dynamic ``/tf``
+        edge on that way cannot be turned round (its interpolation would change): an error.
+        Arguments as for :meth:`add_dynamic`.
+        """
+        chain = self._chain(child)
+        moving = [c for c in chain[:-1] if self._edges[c].stamps is not None]
+        if moving:
+            edge = self._edges[moving[0]]
+            raise DatasetError(
+                f"{topic}: frame '{child}' already moves in {edge.topic} (through "
+                f"'{moving[0]}' → '{edge.parent}'); a pose topic can stand only for a frame "
+                "whose way to its tf root is static"
+            )
+        if self._chain(parent)[-1] == chain[-1]:
+            raise DatasetError(
+                f"{topic}: the poses' frame '{parent}' and '{child}' are already in one tf "
+                f"tree (rooted at '{chain[-1]}'): the poses would close a loop"
+            )
+        edges = [(c, self._edges.pop(c)) for c in chain[:-1]]
+        for c, edge in edges:
+            r = quaternion_matrix(edge.rotations)[0]
+            inverse_t = -(r.T @ edge.translations[0])
+            inverse_q = edge.rotations * np.array([-1.0, -1.0, -1.0, 1.0])  # the conjugate
+            self._edges[edge.parent] = _Edge(
+                c, edge.topic, None, inverse_t.reshape(1, 3), inverse_q, 0
+            )
+        self.add_dynamic(parent, child, stamps, translations, rotations, topic, max_gap)
+
     def _add(self, child: str, edge: _Edge) -> None:
         if child == edge.parent:
             raise DatasetError(f"{edge.topic}: frame '{child}' is given as its own parent")

@@ -62,12 +62,18 @@ class PoseSpec:
         wrong; None takes each message's.
     tip_offset : tuple of 3 floats
         Tip position in the pose's own frame, metres (zero when the pose is the tip).
+    child_frame : str or None
+        With ``topic``: the tf frame the poses are the pose of (for example ``panda_EE`` when
+        the arm is driven by franky or libfranka and publishes no ``/tf`` for its flange).
+        Each pose becomes the transform from the pose's frame to this one at its stamp, so
+        that a wrench or a cloud in a frame hanging off it through ``/tf_static`` resolves.
     """
 
     topic: str | None
     tf_frame: str | None
     frame: str | None
     tip_offset: tuple[float, float, float]
+    child_frame: str | None = None
 
 
 @dataclass(frozen=True)
@@ -106,6 +112,20 @@ class DemoSpec:
     trigger: str | None
     button: int | None
     ranges: tuple[tuple[float, float], ...]
+
+
+@dataclass(frozen=True)
+class SnapshotSpec:
+    """Which image and cloud belong to a demonstration: the message stamped nearest its start
+    within ``before`` seconds before and ``after`` seconds after it (a camera snapshot taken
+    just after the pedal press belongs to that demonstration), and never one stamped before the
+    previous demonstration's end."""
+
+    before: float
+    after: float
+
+
+DEFAULT_SNAPSHOT = SnapshotSpec(2.0, 0.5)
 
 
 @dataclass(frozen=True)
@@ -167,6 +187,7 @@ class TopicMap:
     demos : DemoSpec
     tf : TfSpec
     checks : Checks
+    snapshot : SnapshotSpec
     """
 
     path: Path
@@ -184,6 +205,7 @@ class TopicMap:
     demos: DemoSpec
     tf: TfSpec
     checks: Checks
+    snapshot: SnapshotSpec = DEFAULT_SNAPSHOT
 
     def topics(self) -> dict[str, str]:
         """The topics the map names, by role (``pose``, ``wrench``, ``image``, ...)."""
@@ -210,7 +232,12 @@ def _pose(t: Table) -> PoseSpec:
     if frame is not None and tf_frame is not None:
         raise t.fail("frame", "only a pose 'topic' has a frame; 'tf_frame' is one already")
     offset = t.get("tip_offset", v.vector3, (0.0, 0.0, 0.0))
-    return PoseSpec(topic, tf_frame, frame, offset)
+    child = t.get("child_frame", v.frame_name)
+    if child is not None and topic is None:
+        raise t.fail("child_frame", "only a pose 'topic' has a child_frame; 'tf_frame' is one")
+    if child is not None and child == frame:
+        raise t.fail("child_frame", f"is the pose's own frame '{frame}'")
+    return PoseSpec(topic, tf_frame, frame, offset, child)
 
 
 def _wrench(t: Table) -> WrenchSpec:
@@ -249,6 +276,15 @@ def _tf(t: Table | None) -> TfSpec:
     return spec
 
 
+def _snapshot(t: Table | None) -> SnapshotSpec:
+    if t is None:
+        return DEFAULT_SNAPSHOT
+    return SnapshotSpec(
+        t.get("before", v.non_negative, DEFAULT_SNAPSHOT.before),
+        t.get("after", v.non_negative, DEFAULT_SNAPSHOT.after),
+    )
+
+
 def _checks(t: Table | None) -> Checks:
     if t is None:
         return Checks(0.5, 10.0, 0.2, False)
@@ -275,6 +311,7 @@ _TOP_KEYS = (
     "demos",
     "tf",
     "checks",
+    "snapshot",
 )
 
 
@@ -293,13 +330,16 @@ def parse_topic_map(content: dict[str, Any], path: Path) -> TopicMap:
     rate = top.get("rate", v.positive, DEFAULT_RATE)
     stamps = top.get("stamps", v.choice(STAMP_SOURCES), "header")
     labels = top.get("labels", v.text)
-    pose = _pose(top.table("pose", ("topic", "tf_frame", "frame", "tip_offset"), True))
+    pose = _pose(
+        top.table("pose", ("topic", "tf_frame", "frame", "tip_offset", "child_frame"), True)
+    )
     wrench = _wrench(top.table("wrench", ("topic", "frame", "sign"), True))
     image = _stream_topic(top.table("image", ("topic",)))
     cloud = _stream_topic(top.table("cloud", ("topic",)))
     demos = _demos(top.table("demos", ("trigger", "button", "ranges"), True))
     tf = _tf(top.table("tf", ("dynamic", "static", "tolerance")))
     checks = _checks(top.table("checks", ("jump", "gap_periods", "min_gap", "sort")))
+    snapshot = _snapshot(top.table("snapshot", ("before", "after")))
     if tf.dynamic == tf.static:
         raise InputError(f"{path}: keys 'tf.dynamic' and 'tf.static' name the same topic")
     labels_path = None if labels is None else (path.parent / labels)
@@ -319,6 +359,7 @@ def parse_topic_map(content: dict[str, Any], path: Path) -> TopicMap:
         demos=demos,
         tf=tf,
         checks=checks,
+        snapshot=snapshot,
     )
 
 
