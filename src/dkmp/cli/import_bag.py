@@ -52,7 +52,7 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
         default=None,
         metavar="N",
         help="also store the paper's stratified train/val/test split, made with this seed "
-        "(needs balanced classes)",
+        "(at least 9 demonstrations; unbalanced classes are stratified proportionally)",
     )
     p.add_argument("--force", action="store_true", help="overwrite an existing output")
     p.set_defaults(func=run_import_bag)
