@@ -68,6 +68,10 @@ def setup():
         franky_module=fake_franky.module,
         clock=fake_franky.FakeArm.clock,
         wrench_source=mounted,
+        # 20 ms: a stream of 1 ms records in this process's own thread skips a whole period
+        # only if the machine starves it that long (the executor faults any period without a
+        # new record, as it must on a real arm).
+        control_period=0.02,
     )
     box.append(robot)
     state["robot"] = robot
@@ -90,8 +94,8 @@ def test_the_limit_holds_on_the_boxs_reading(setup):
     robot, arm, _ = setup
     out = _pull(robot, arm)
     assert out.stop_reason == "force_limit", out.summary()
-    # The true force at the stop: the limit, plus at most what one control period (10 ms at
-    # 25 mm/s on the 60 N/m spring: 0.015 N) and the box's age (one 1 kHz record) add.
+    # The true force at the stop: the limit, plus at most what one control period (20 ms at
+    # 25 mm/s on the 60 N/m spring: 0.03 N) and the box's age (one 1 kHz record) add.
     true = float(np.linalg.norm(arm._applied_force()))
     assert 2.5 <= true <= 2.5 + 0.05, true
 
