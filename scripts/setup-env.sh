@@ -16,7 +16,8 @@ if [ ! -f "$stamp" ] || [ "$root/pyproject.toml" -nt "$stamp" ]; then
   # gui: the surgeon's screen (viser); gui-test: Playwright, which drives it in the system's
   # Chromium for the browser tests (.ci/run installs Debian's chromium; without it those
   # tests are skipped locally, with the reason).
-  "$venv/bin/python" -m pip install --quiet -e "$root[train,sim,dev,bags,gui,gui-test]"
+  # realsense: the RealSense camera's SDK, whose software device its tests drive (no camera).
+  "$venv/bin/python" -m pip install --quiet -e "$root[train,sim,dev,bags,gui,gui-test,realsense]"
   touch "$stamp"
 fi
 export PATH="$venv/bin:$PATH"
