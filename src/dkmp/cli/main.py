@@ -102,6 +102,7 @@ COMMAND_MODULES: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("dkmp.cli.execute", ("execute",)),
     ("dkmp.cli.trial", ("trial", "teleop")),
     ("dkmp.cli.gui", ("gui",)),
+    ("dkmp.cli.cameras", ("cameras",)),
 )
 
 
