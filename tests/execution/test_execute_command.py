@@ -145,3 +145,32 @@ def test_a_prediction_far_from_the_held_tool_is_refused(sim_policy_dir):
         assert outcome.stop_reason == "refused" and not outcome.moved
         assert f"starts {far.shift_m * 1e3:.1f} mm from the tool" in outcome.message
         assert far.to_dict()["shift_m"] == far.shift_m
+
+
+def test_a_lab_file_sets_the_limit_the_simulated_panda_stops_at(sim_policy_dir, tmp_path, capsys):
+    """A new lab's file (no force limit: 1 N) over the simulated scene: the retraction that
+    reaches 4 N without it stops at 1 N; a real arm in the file, or another scenario, is
+    refused before anything runs."""
+    lab = tmp_path / "lab.toml"
+    lab.write_text('scenario = "phantom"\n[robot]\nkind = "sim"\n')
+    out = tmp_path / "run"
+    argv = ["execute", "--model", str(sim_policy_dir), "--scenario", "phantom", "--seed", "5"]
+    status = main([*argv, "--trigger", "auto", "--setup", str(lab), "--out", str(out), "--quiet"])
+    record = json.loads((out / "outcome.json").read_text())
+    assert status == 0 and record["stop_reason"] == "force_limit", record["message"]
+    assert record["force_limit_N"] == 1.0 and 1.0 <= record["final_force_N"] <= 1.05
+    assert record["setup"] == str(lab)
+    real = tmp_path / "real.toml"
+    real.write_text('scenario = "phantom"\n[robot]\nkind = "franka"\nhost = "172.16.0.2"\n')
+    assert (
+        main([*argv, "--trigger", "auto", "--setup", str(real), "--out", str(tmp_path / "r")]) == 1
+    )
+    err = capsys.readouterr().err
+    assert "a real arm needs a real camera" in err and "\n" not in err.strip()
+    other = tmp_path / "ex.toml"
+    other.write_text('scenario = "ex-vivo"\n')
+    assert (
+        main([*argv, "--trigger", "auto", "--setup", str(other), "--out", str(tmp_path / "o")]) == 1
+    )
+    assert "its scenario is 'ex-vivo', --scenario is 'phantom'" in capsys.readouterr().err
+    assert not (tmp_path / "r").exists() and not (tmp_path / "o").exists()

@@ -233,6 +233,9 @@ class AssistedSurgery:
         ``base`` ← ``scene`` transform to use instead of the simulator's exact one.
     safety : SafetyConfig, optional
         Defaults to the scenario's, with a workspace box around the first grasp.
+    safety_overrides : mapping, optional
+        Fields of :class:`~dkmp.scenario.SafetyConfig` set over that (a lab file's force limit
+        and workspace: :attr:`dkmp.hardware.lab.LabSetup.safety_overrides`).
     start_progress : float, optional
         Dissection progress at the start (default: drawn).
     specimen : str, optional
@@ -248,6 +251,7 @@ class AssistedSurgery:
         safety: SafetyConfig | None = None,
         start_progress: float | None = None,
         specimen: str | None = None,
+        safety_overrides: dict[str, Any] | None = None,
     ) -> None:
         from dataclasses import replace
 
@@ -291,6 +295,8 @@ class AssistedSurgery:
         self.safety = safety or safety_config(
             scenario, **_workspace(self.base_from_scene, self.scene.grasper_position())
         )
+        if safety_overrides:  # a lab file's limits over the scene's own (validated again)
+            self.safety = replace(self.safety, **dict(safety_overrides))
         self.step = 0
         self._retraction_start: np.ndarray | None = None
         self._prepare(0)

@@ -74,6 +74,14 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
         "the simulated scene's exact transform",
     )
     p.add_argument(
+        "--setup",
+        type=path_type,
+        default=None,
+        help="a lab file (dkmp.hardware.lab, docs/real-lab.md): its force limit (1 N unless it "
+        "sets one), workspace, travel and calibration over the simulated scene's; a real arm "
+        "in it is refused (dkmp execute drives the simulated Panda)",
+    )
+    p.add_argument(
         "--allow-ood",
         action="store_true",
         help="execute even when the scene lies outside the model's training envelope",
@@ -108,8 +116,32 @@ def run_execute(args: argparse.Namespace) -> int:
         inputs["--model"] = require_input("--model", args.model, "directory")
     if args.calibration is not None:
         inputs["--calibration"] = require_input("--calibration", args.calibration, "readable")
+    if args.setup is not None:
+        inputs["--setup"] = require_input("--setup", args.setup, "readable")
     check_outputs([Output("--out", args.out, directory=True)], inputs, args.force)
     calibration = RigidTransform.load(args.calibration) if args.calibration else None
+    overrides = None
+    if args.setup is not None:
+        from dkmp.hardware.lab import load_lab
+
+        lab = load_lab(args.setup)
+        if lab.real:
+            raise InputError(
+                f"--setup {args.setup}: robot.kind = '{lab.robot.kind}': dkmp execute drives the "
+                "simulated Panda; no command drives a real arm yet (docs/real-lab.md)"
+            )
+        if lab.scenario != args.scenario:
+            raise InputError(
+                f"--setup {args.setup}: its scenario is '{lab.scenario}', --scenario is "
+                f"'{args.scenario}'"
+            )
+        if lab.calibration is not None:
+            if calibration is not None:
+                raise InputError(
+                    f"--calibration and --setup {args.setup} both give a calibration; give one"
+                )
+            calibration = lab.calibration
+        overrides = lab.safety_overrides
     if args.model is not None:
         from dkmp.cli.args import load_model
 
@@ -121,7 +153,9 @@ def run_execute(args: argparse.Namespace) -> int:
     trigger = make_trigger(args.trigger, port=args.port, pedal=args.pedal)
     _stop_on_signals()
     try:
-        with AssistedSurgery(args.scenario, args.seed, steps=1, calibration=calibration) as surgery:
+        with AssistedSurgery(
+            args.scenario, args.seed, steps=1, calibration=calibration, safety_overrides=overrides
+        ) as surgery:
             observation = surgery.observe()
             t0 = time.perf_counter()
             landmarks, clicked_ok = surgery.click(observation)
@@ -151,6 +185,7 @@ def run_execute(args: argparse.Namespace) -> int:
                 "seed": args.seed,
                 "model": str(args.model) if args.model else "default (dkmp.assist.default_model)",
                 "trigger": args.trigger,
+                "setup": None if args.setup is None else str(args.setup),
                 "next_class": observation.next_class,
                 "landmarks_clicked_ok": bool(clicked_ok),
                 "landmarks_exact": observation.exact.tolist(),

@@ -32,8 +32,9 @@ importer's topic map)::
 The rules beyond the kinds: a real arm needs a real camera, a calibration file, a real wrist
 force source (its own estimate or a sensor) and a bounded safety table
 (:meth:`dkmp.scenario.SafetyConfig.check_real_robot`); the simulated arm has only the simulated
-sensor.  Simplified: this module reads and checks the file and builds the force sensor; the
-commands do not take ``--setup`` yet, and the camera backends are still to come.
+sensor.  Simplified: this module reads and checks the file and builds the force sensor;
+``dkmp execute --setup`` takes a simulated lab's limits and calibration, and refuses a real arm
+(no command drives one yet).
 """
 
 from __future__ import annotations
@@ -101,6 +102,9 @@ class LabSetup:
         Camera → robot base, loaded and checked.
     safety : SafetyConfig
         The scenario's limits with the file's force limit, workspace and travel.
+    safety_overrides : dict
+        What the file sets of them (the force limit always: 1 N when not given), for a
+        command that starts from its own limits (the simulated scene's workspace, say).
     """
 
     path: Path
@@ -110,6 +114,7 @@ class LabSetup:
     ft: ForceSpec
     calibration: RigidTransform | None
     safety: SafetyConfig
+    safety_overrides: dict[str, Any] = field(default_factory=dict)
 
     @property
     def real(self) -> bool:
@@ -194,7 +199,7 @@ def _force(t: Table | None, robot: str) -> ForceSpec:
     )
 
 
-def _safety(t: Table | None, scenario: str, path: Path) -> SafetyConfig:
+def _safety(t: Table | None, scenario: str, path: Path) -> tuple[SafetyConfig, dict[str, Any]]:
     ceiling = force_limit(scenario)
     overrides: dict[str, Any] = {}
     limit = NEW_LAB_FORCE_LIMIT
@@ -214,7 +219,7 @@ def _safety(t: Table | None, scenario: str, path: Path) -> SafetyConfig:
             if value is not None:
                 overrides[key] = value
     try:
-        return SafetyConfig(force_limit=limit, **overrides)
+        return SafetyConfig(force_limit=limit, **overrides), {"force_limit": limit, **overrides}
     except InputError as exc:
         raise InputError(f"{path}: [safety]: {exc}") from None
 
@@ -231,7 +236,7 @@ def parse_lab(content: dict[str, Any], path: Path) -> LabSetup:
     ft_keys = ("kind", "host", "port", "counts_per_force", "counts_per_torque", "mount", "sign")
     ft = _force(top.table("ft", ft_keys), robot.kind)
     safety_keys = ("force_limit", "workspace_min", "workspace_max", *SAFETY_KEYS)
-    safety = _safety(top.table("safety", safety_keys), scenario, path)
+    safety, overrides = _safety(top.table("safety", safety_keys), scenario, path)
     calibration = None
     name = top.get("calibration", v.text)
     if name is not None:
@@ -267,7 +272,7 @@ def parse_lab(content: dict[str, Any], path: Path) -> LabSetup:
             safety.check_real_robot()
         except InputError as exc:
             raise InputError(f"{path}: [safety]: {exc}") from None
-    return LabSetup(path, scenario, robot, camera, ft, calibration, safety)
+    return LabSetup(path, scenario, robot, camera, ft, calibration, safety, overrides)
 
 
 def load_lab(path: str | Path) -> LabSetup:
