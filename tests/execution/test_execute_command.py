@@ -160,13 +160,20 @@ def test_a_lab_file_sets_the_limit_the_simulated_panda_stops_at(sim_policy_dir, 
     assert status == 0 and record["stop_reason"] == "force_limit", record["message"]
     assert record["force_limit_N"] == 1.0 and 1.0 <= record["final_force_N"] <= 1.05
     assert record["setup"] == str(lab)
+    # A whole real lab file, valid as such: refused by execute, which drives the simulated arm.
+    RigidTransform(np.eye(3), np.zeros(3), parent="base", child="camera").save(tmp_path / "c.json")
     real = tmp_path / "real.toml"
-    real.write_text('scenario = "phantom"\n[robot]\nkind = "franka"\nhost = "172.16.0.2"\n')
-    assert (
-        main([*argv, "--trigger", "auto", "--setup", str(real), "--out", str(tmp_path / "r")]) == 1
+    real.write_text(
+        'scenario = "phantom"\ncalibration = "c.json"\n'
+        '[robot]\nkind = "franka"\nhost = "172.16.0.2"\n[camera]\nkind = "zed"\n'
+        '[ft]\nkind = "robot"\n[safety]\nworkspace_min = [0.3, -0.2, 0.0]\n'
+        "workspace_max = [0.7, 0.2, 0.4]\nmax_travel = 0.1\n"
     )
+    run = [*argv, "--trigger", "auto", "--setup", str(real), "--out", str(tmp_path / "r")]
+    assert main(run) == 1
     err = capsys.readouterr().err
-    assert "a real arm needs a real camera" in err and "\n" not in err.strip()
+    assert "robot.kind = 'franka': dkmp execute drives the simulated Panda" in err
+    assert "\n" not in err.strip()
     other = tmp_path / "ex.toml"
     other.write_text('scenario = "ex-vivo"\n')
     assert (

@@ -20,7 +20,8 @@ RECORD = struct.Struct(">III6i")
 
 
 class RdtServer:
-    def __init__(self, counts: Callable[[], tuple[int, ...]], period: float = 0.001) -> None:
+    def __init__(self, counts: Callable[[], tuple[int, ...]], period: float | None = 0.001) -> None:
+        """``period`` None: no stream of its own; the test sends with :meth:`send_record`."""
         self.counts, self.period = counts, period
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("127.0.0.1", 0))
@@ -51,6 +52,13 @@ class RdtServer:
         if not self.quiet.wait(5):
             raise AssertionError("the RDT server did not pause")
 
+    def send_record(self) -> None:
+        """One record now, from the caller's thread (in the receiver's buffer on return)."""
+        if self.streaming and not self.paused:
+            data = self.record()
+            self.sent.append(data)
+            self.sock.sendto(data, self.client)
+
     def send_raw(self, data: bytes) -> None:
         self.sock.sendto(data, self.client)
 
@@ -63,6 +71,11 @@ class RdtServer:
                 if header == 0x1234:
                     self.commands.append(command)
                     self.client = addr
+                    if command == 0x0002:
+                        self.rdt = 0  # a box numbers its records from 1 on every start
+                        if self.period is None:  # the first record at once, the rest by hand
+                            self.streaming = True
+                            self.send_record()
                     self.streaming = command == 0x0002 or (self.streaming and command == 0x0042)
             except (TimeoutError, BlockingIOError):
                 pass
@@ -71,12 +84,14 @@ class RdtServer:
                 self.quiet.set()
             else:
                 self.quiet.clear()
-            if self.streaming and not self.paused and now >= next_send:
+            auto = self.period is not None
+            if auto and self.streaming and not self.paused and now >= next_send:
                 data = self.record()
                 self.sent.append(data)
                 self.sock.sendto(data, self.client)
                 next_send = now + self.period
-            self.sock.settimeout(max(1e-4, min(0.01, next_send - time.monotonic())))
+            wait = next_send - time.monotonic() if auto else 0.01
+            self.sock.settimeout(max(1e-4, min(0.01, wait)))
 
     def close(self) -> None:
         self._stop.set()

@@ -80,6 +80,10 @@ BAD = [
     (_edit('kind = "franka"', 'kind = "ur5"'), r"key 'robot.kind': expected one of sim, franka"),
     (_edit('host = "172.16.0.2"\n', ""), r"key 'robot.host': missing: a franka arm needs"),
     (_edit('kind = "zed"', 'kind = "sim"'), r"key 'camera.kind': a real arm needs a real camera"),
+    (
+        _edit('kind = "zed"\nserial = "12345678"', 'kind = "replay"\nfile = "calib.json"'),
+        r"key 'camera.kind': a real arm needs a real camera, not a replay one",
+    ),
     (_edit('kind = "netft"', 'kind = "sim"'), r"key 'ft.kind': a real arm has no simulated"),
     (_edit('host = "192.168.1.1"\n', ""), r"key 'ft.host': missing: a Net F/T needs"),
     (_edit("mount = [[0, -1, 0]", "mount = [[0, 1, 0]"), r"key 'ft.mount': expected a rotation"),
@@ -112,6 +116,21 @@ def test_the_simulated_arm_takes_only_simulated_parts(tmp_path):
     replay = 'scenario = "phantom"\n[camera]\nkind = "replay"\nfile = "gone.h5"\n'
     with pytest.raises(InputError, match=r"key 'camera.file': no such file"):
         load_lab(_write(tmp_path, replay, calibration=None))
+
+
+def test_the_simulated_arm_takes_the_scenes_calibration(tmp_path):
+    sim = 'scenario = "phantom"\ncalibration = "calib.json"\n'
+    with pytest.raises(InputError, match=r"the simulated arm's calibration takes .* 'scene'"):
+        load_lab(_write(tmp_path, sim, calibration=("base", "camera")))
+    lab = load_lab(_write(tmp_path, sim, calibration=("base", "scene")))
+    assert lab.calibration.child == "scene" and lab.wrench_source(lambda: np.eye(3)) is None
+
+
+def test_the_wrench_source_is_the_mounted_box(tmp_path):
+    lab = load_lab(_write(tmp_path, REAL))
+    source = lab.wrench_source(lambda: np.eye(3))
+    np.testing.assert_array_equal(source.mount, [[0, -1, 0], [1, 0, 0], [0, 0, 1]])
+    assert source.sign == 1.0 and source.sensor.name == "Net F/T at 192.168.1.1:49152"
 
 
 def test_a_calibration_into_another_frame_is_refused(tmp_path):

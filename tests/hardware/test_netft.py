@@ -60,6 +60,24 @@ def test_it_streams_counts_as_newtons_and_stops_on_close(server):
     sensor.close()  # twice is fine
 
 
+def test_a_second_connect_starts_a_new_stream(server):
+    """The box numbers its records from 1 again after each start: a reconnect must neither
+    hand back the old reading nor take the new records for old ones."""
+    sensor = NetFTSensor("127.0.0.1", server.port)
+    sensor.connect()
+    _wait(lambda: sensor.read().sequence > 400)  # well past the new stream's first numbers
+    sensor.close()
+    with pytest.raises(SensorError, match="not connected"):
+        sensor.read()
+    sensor.connect()
+    try:
+        first = sensor.read()
+        assert first.sequence < 400
+        _wait(lambda: sensor.read().sequence > first.sequence)
+    finally:
+        sensor.close()
+
+
 def test_a_stream_that_stops_keeps_its_last_stamp(server):
     sensor = NetFTSensor("127.0.0.1", server.port)
     sensor.connect()
@@ -177,6 +195,23 @@ class _Fixed:
 def _rot_z(angle):
     c, s = np.cos(angle), np.sin(angle)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def test_a_stuck_sensor_stays_stuck_in_the_base_frame_whatever_the_encoders_say():
+    """The orientation jitters in its last bits (joint encoders); an unchanged sensor reading
+    must come out bit-identical, so the executor's frozen-value check sees it."""
+    sensor = _Fixed([0.3, -0.2, 1.1], [0.0, 0.0, 0.0])
+    jitter = iter(range(100))
+
+    def orientation():
+        k = next(jitter)
+        return _rot_z(np.pi / 3 + k * 1e-15)
+
+    mounted = MountedSensor(sensor, _rot_z(0.1), orientation)
+    first = mounted.read()[0]
+    assert all(np.array_equal(mounted.read()[0], first) for _ in range(5))
+    sensor.reading = type(sensor.reading)(np.array([0.3, -0.2, 1.2]), np.zeros(3), 1.6, 4)
+    assert not np.array_equal(mounted.read()[0], first)  # a live reading goes through
 
 
 def test_the_mounted_sensor_reads_in_the_base_frame():

@@ -10,6 +10,8 @@ matches numpy's linear interpolation of the original to the same 1e-12.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -99,6 +101,29 @@ def test_a_snapshot_just_after_the_press_belongs_to_its_own_demonstration(
     assert [d["image_stamp_ns"] for d in picks] == [w[0] + 3 * bagkit.NS // 10
                                                     for w in s.recorded.windows]  # fmt: skip
     assert result.dataset.metadata["snapshot"] == {"before_s": 2.0, "after_s": 0.5}
+
+
+def test_of_a_frame_before_and_one_after_the_press_the_one_before_is_taken(setup_factory, demos):
+    """A camera that streams: a frame 0.1 s before each press (the scene before the pull) and
+    one 0.3 s after it (the arm already moving): the one before belongs to the demonstration."""
+
+    def add_late_frames(messages):
+        late = []
+        for m in messages:
+            if m.topic in ("/zed2/image", "/zed2/cloud"):
+                stamp = m.time + 4 * bagkit.NS // 10
+                msg = bagkit.restamp(m, stamp).msg
+                if m.topic == "/zed2/image":  # another picture: the wrong one if it were taken
+                    msg = bagkit.image_msg(stamp, np.zeros((4, 6, 3), np.uint8))
+                late.append(dataclasses.replace(m, time=stamp, msg=msg))
+        return sorted(messages + late, key=lambda m: m.time)
+
+    s = setup_factory(edit=add_late_frames)
+    result = import_bag(s.bag, s.topics)
+    assert result.skipped == []
+    for imported, original in zip(result.dataset.demos, demos):
+        assert_same(imported, original)
+    assert [d["image_offset_s"] for d in result.dataset.metadata["demos"]] == [-0.1, -0.1]
 
 
 @pytest.mark.parametrize("storage", STORAGES)

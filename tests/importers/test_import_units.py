@@ -72,21 +72,32 @@ def test_a_moving_frame_from_a_pose_topic_turns_its_static_tree_round():
     """flange → ee static (ee the child), and the pose topic gives ee in base: the flange ends
     up under ee with the inverse mount, and a point of the flange maps through both."""
     buf = TransformBuffer(BagClock(0), tolerance=0.05)
-    mount_q = yaw_q(np.array([np.pi / 2]))[0]
-    buf.add_static("flange", "ee", [0.0, 0.0, 0.1], mount_q, "/tf_static")
-    buf.add_static("flange", "sensor", [0.0, 0.0, 0.02], [0, 0, 0, 1], "/tf_static")
+    # A mount that turns about x and is offset sideways: an inversion that drops the rotation
+    # of the offset (-t, or -R t instead of -Rᵀ t) shows in every coordinate.
+    c = np.cos(np.pi / 4)
+    mount_q = np.array([np.sin(np.pi / 8), 0.0, 0.0, np.cos(np.pi / 8)])  # 45° about x
+    mount_t = np.array([0.02, 0.03, 0.1])
+    buf.add_static("flange", "ee", mount_t, mount_q, "/tf_static")
+    buf.add_static("flange", "sensor", [0.01, 0.0, 0.02], [0, 0, 0, 1], "/tf_static")
     stamps = np.array([0, NS])
-    buf.add_moving_frame(
-        "base", "ee", stamps, np.array([[0.5, 0.0, 0.3]] * 2), yaw_q(np.zeros(2)), "/pose", NS
-    )
-    # The sensor origin in base: ee at (0.5, 0, 0.3) unrotated; flange = ee ∘ mount⁻¹, so the
-    # sensor (0.02 above the flange) sits 0.1 - 0.02 = 0.08 below ee (the mount's yaw leaves z).
+    ee_q = yaw_q(np.full(2, np.pi / 2))
+    buf.add_moving_frame("base", "ee", stamps, np.array([[0.5, 0.0, 0.3]] * 2), ee_q, "/pose", NS)
+
+    # Independently, with 4 x 4 matrices: base ← ee ← flange (the mount inverted) ← sensor.
+    def homogeneous(rotation, translation):
+        m = np.eye(4)
+        m[:3, :3], m[:3, 3] = rotation, translation
+        return m
+
+    ee = homogeneous(quaternion_matrix(ee_q[:1])[0], [0.5, 0.0, 0.3])
+    flange_ee = homogeneous(np.array([[1, 0, 0], [0, c, -c], [0, c, c]]), mount_t)
+    sensor_flange = homogeneous(np.eye(3), [0.01, 0.0, 0.02])
+    expected = ee @ np.linalg.inv(flange_ee) @ sensor_flange
     rot, trans = buf.lookup("base", "sensor", np.array([NS // 2]))
-    # Three float64 compositions of unit rotations and coordinates under 1 m (cos(π/2) is
-    # 6e-17, not 0): each entry within a few rounding units; 16 u₆₄ leaves room.
-    np.testing.assert_allclose(trans[0], [0.5, 0.0, 0.22], rtol=0, atol=16 * U64)
-    np.testing.assert_allclose(rot[0], quaternion_matrix(yaw_q(np.array([-np.pi / 2])))[0],
-                               rtol=0, atol=16 * U64)  # fmt: skip
+    # Three float64 compositions of unit rotations and coordinates under 1 m, against another
+    # order of the same products: a few rounding units each; 16 u₆₄ leaves room.
+    np.testing.assert_allclose(trans[0], expected[:3, 3], rtol=0, atol=16 * U64)
+    np.testing.assert_allclose(rot[0], expected[:3, :3], rtol=0, atol=16 * U64)
     with pytest.raises(DatasetError, match=r"frame 'tool' already moves in /tf \(through 'hand'"):
         buf.add_dynamic("base2", "hand", stamps, np.zeros((2, 3)), yaw_q(np.zeros(2)), "/tf", NS)
         buf.add_static("hand", "tool", [0, 0, 0], [0, 0, 0, 1], "/tf_static")

@@ -1,10 +1,13 @@
 """A whole retraction on the Franka adapter (the fake of franky, in real time) with the wrist
 force from a Net F/T box over UDP (the RDT server of tests/hardware): the executor stops at the
-limit on the sensor's reading, and a stream that stops mid-pull is a stale_force hold."""
+limit on the sensor's reading, and a stream that stops mid-pull is a stale_force hold.
+
+The box sends one record per control period, from the test's own thread right after each
+``step()`` (a real box streams at 1-7 kHz, faster than the 100 Hz loop): deterministic however
+busy the machine is, and the fake arm is only ever touched from one thread."""
 
 from __future__ import annotations
 
-import threading
 import time
 
 import numpy as np
@@ -42,7 +45,6 @@ class _WallClock:
 @pytest.fixture
 def setup():
     fake_franky.FakeArm.clock = _WallClock()
-    lock = threading.Lock()
     state: dict = {"robot": None}
 
     def counts():
@@ -51,13 +53,12 @@ def setup():
         robot = state["robot"]
         if robot is None:
             return (0,) * 6
-        with lock:
-            arm = fake_franky.FakeArm.instances[-1]
-            pull = -arm._applied_force()
-            r = robot.tool_pose()[1] @ MOUNT
+        arm = fake_franky.FakeArm.instances[-1]
+        pull = -arm._applied_force()
+        r = robot.tool_pose()[1] @ MOUNT
         return tuple(int(round(c * CPF)) for c in r.T @ pull) + (0, 0, 0)
 
-    server = RdtServer(counts)
+    server = RdtServer(counts, period=None)
     sensor = NetFTSensor("127.0.0.1", server.port, counts_per_force=CPF)
     sensor.connect()
     box: list = []
@@ -68,13 +69,16 @@ def setup():
         franky_module=fake_franky.module,
         clock=fake_franky.FakeArm.clock,
         wrench_source=mounted,
-        # 20 ms: a stream of 1 ms records in this process's own thread skips a whole period
-        # only if the machine starves it that long (the executor faults any period without a
-        # new record, as it must on a real arm).
-        control_period=0.02,
     )
     box.append(robot)
     state["robot"] = robot
+    step = robot.step
+
+    def step_and_measure():
+        step()
+        server.send_record()  # the box's newest record, in the sensor's buffer on return
+
+    robot.step = step_and_measure
     yield robot, fake_franky.FakeArm.instances[-1], server
     sensor.close()
     server.close()
@@ -94,15 +98,24 @@ def test_the_limit_holds_on_the_boxs_reading(setup):
     robot, arm, _ = setup
     out = _pull(robot, arm)
     assert out.stop_reason == "force_limit", out.summary()
-    # The true force at the stop: the limit, plus at most what one control period (20 ms at
-    # 25 mm/s on the 60 N/m spring: 0.03 N) and the box's age (one 1 kHz record) add.
+    # The true force at the stop: the limit, plus at most what one control period (10 ms at
+    # 25 mm/s on the 60 N/m spring: 0.015 N) adds; the record is of the period's end.
     true = float(np.linalg.norm(arm._applied_force()))
     assert 2.5 <= true <= 2.5 + 0.05, true
 
 
 def test_a_stream_that_stops_mid_pull_is_a_stale_force_hold(setup):
     robot, arm, server = setup
-    threading.Timer(0.6, server.pause).start()
+    steps = {"n": 0}
+    step = robot.step
+
+    def step_then_go_silent():
+        steps["n"] += 1
+        if steps["n"] == 60:  # some 0.6 s into the pull: the box stops sending
+            server.paused = True
+        step()
+
+    robot.step = step_then_go_silent
     out = _pull(robot, arm)
     assert out.stop_reason == "fault" and out.fault == "stale_force", out.summary()
     assert arm.stopped >= 1 and float(np.linalg.norm(arm._applied_force())) < 2.5

@@ -203,10 +203,13 @@ class Execution:
                 )
             # Logged before the phase changes: whoever sees EXECUTED (a test, the tour, a
             # second tab) finds the retraction's record and its stop latency already there.
-            self._log_plan(outcome)
-            if outcome.stop_cause == "tab_closed":
-                self._stopped_by_tab = (trigger, outcome, self._entry)
-            self.phase = Phase.EXECUTED
+            # A log that cannot be written is reported by the job, but the surgery goes on.
+            try:
+                self._log_plan(outcome)
+            finally:
+                if outcome.stop_cause == "tab_closed":
+                    self._stopped_by_tab = (trigger, outcome, self._entry)
+                self.phase = Phase.EXECUTED
         self._show_outcome(outcome)
         try:  # the scene under tension, as the camera sees it now
             self._show_view(self.source.observe(), new_step=False)

@@ -8,7 +8,8 @@ through the hand-eye calibration (:class:`dkmp.frames.RigidTransform`, camera â†
 a surgeon clicks the landmarks in.
 
 Backends, one module each: :mod:`dkmp.hardware.realsense` (Intel RealSense through
-``pyrealsense2``).  Still to come: the ZED SDK's ``pyzed.sl`` and a replay of recorded frames.
+``pyrealsense2``) and :mod:`dkmp.hardware.zed` (the ZED SDK's ``pyzed.sl``).  Still to come: a
+replay of recorded frames.
 """
 
 from __future__ import annotations

@@ -37,9 +37,9 @@ class SensorReading:
     torque : ndarray, shape (3,)
         N m, about the sensor's origin.
     stamp : float
-        Seconds of the sensor's ``clock`` at which the measurement arrived; the same stamp
-        again when nothing new arrived (the executor takes a stamp that does not advance for a
-        stalled sensor).
+        Seconds of the sensor's ``clock`` at which the backend received the measurement (for
+        the Net F/T: when :meth:`read` drained it); the same stamp again when nothing new
+        arrived (the executor takes a stamp that does not advance for a stalled sensor).
     sequence : int
         The sensor's own sample counter.
     """
@@ -88,6 +88,14 @@ class MountedSensor:
     sign : {1, -1}
         -1 when the sensor reports the force the tool exerts rather than the load on it; the
         result is always the tissue's pull on the tool.
+
+    Notes
+    -----
+    A reading identical to the last bit to the previous one gives the previous base-frame
+    value again (with the new stamp): the end effector's orientation, read from the joint
+    encoders, changes in its last bits at every sample, and rotating a stuck sensor's
+    unchanged value by it would make the sensor look alive to the executor's frozen-value
+    check (a retraction holds the orientation, so nothing real is lost).
     """
 
     def __init__(
@@ -102,10 +110,21 @@ class MountedSensor:
         self.sensor, self.mount, self.orientation = sensor, _rotation("mount", mount), orientation
         self.sign = float(sign)
         self.clock = sensor.clock
+        self._last: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
 
     def read(self) -> tuple[np.ndarray, np.ndarray, float]:
         """Force (3,) and torque (3,) in the base frame, and the sensor's stamp."""
         reading = self.sensor.read()
+        last = self._last
+        if (
+            last is not None
+            and np.array_equal(reading.force, last[0])
+            and np.array_equal(reading.torque, last[1])
+        ):
+            return last[2].copy(), last[3].copy(), reading.stamp
         r = _rotation(f"{self.sensor.name}: the end effector's orientation", self.orientation())
         r = r @ self.mount
-        return self.sign * (r @ reading.force), self.sign * (r @ reading.torque), reading.stamp
+        force = self.sign * (r @ reading.force)
+        torque = self.sign * (r @ reading.torque)
+        self._last = (reading.force.copy(), reading.torque.copy(), force, torque)
+        return force.copy(), torque.copy(), reading.stamp

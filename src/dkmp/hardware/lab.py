@@ -121,9 +121,21 @@ class LabSetup:
         """Whether the setup drives a real arm."""
         return self.robot.kind != "sim"
 
+    def wrench_source(self, orientation):
+        """The file's external wrist sensor, mounted (its ``mount`` and ``sign``), as the arm
+        adapter's ``wrench_source``: ``orientation`` returns the end effector's rotation now.
+        None when the force comes from the arm's estimate or the simulator."""
+        sensor = self.force_sensor()
+        if sensor is None:
+            return None
+        from dkmp.hardware.force import MountedSensor
+
+        return MountedSensor(sensor, self.ft.mount, orientation, self.ft.sign)
+
     def force_sensor(self):
-        """The external wrist sensor the file names (not connected), or None when the force
-        comes from the arm's estimate or the simulator."""
+        """The external wrist sensor the file names (not connected, not mounted: see
+        :meth:`wrench_source`), or None when the force comes from the arm's estimate or the
+        simulator."""
         if self.ft.kind != "netft":
             return None
         from dkmp.hardware.netft import NetFTSensor
@@ -251,6 +263,12 @@ def parse_lab(content: dict[str, Any], path: Path) -> LabSetup:
                 f"'{calibration.child}' → '{calibration.parent}'",
             )
     if robot.kind == "sim":
+        if calibration is not None and calibration.child != "scene":
+            raise top.fail(
+                "calibration",
+                f"the simulated arm's calibration takes the simulated scene's frame 'scene' to "
+                f"'base', got '{calibration.child}' → '{calibration.parent}'",
+            )
         if ft.kind != "sim":
             raise InputError(f"{path}: key 'ft.kind': the simulated arm has only the sim sensor")
         if camera.kind not in ("sim", "replay"):
@@ -259,8 +277,11 @@ def parse_lab(content: dict[str, Any], path: Path) -> LabSetup:
                 "(robot.kind = 'franka'); the simulated arm sees the sim or a replay camera"
             )
     else:
-        if camera.kind == "sim":
-            raise InputError(f"{path}: key 'camera.kind': a real arm needs a real camera")
+        if camera.kind in ("sim", "replay"):
+            raise InputError(
+                f"{path}: key 'camera.kind': a real arm needs a real camera, not a "
+                f"{camera.kind} one"
+            )
         if ft.kind == "sim":
             raise InputError(f"{path}: key 'ft.kind': a real arm has no simulated sensor")
         if calibration is None:

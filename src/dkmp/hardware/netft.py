@@ -31,6 +31,9 @@ CMD_START_REALTIME = 0x0002
 CMD_SET_SOFTWARE_BIAS = 0x0042
 REQUEST = struct.Struct(">HHI")
 RECORD = struct.Struct(">III6i")
+#: The largest UDP datagram: a buffered stream packs up to 40 records into one, and a short
+#: buffer would cut the newest off silently.
+MAX_DATAGRAM = 65535
 #: The factory calibration of a Net F/T: counts per N and per N m.
 FACTORY_COUNTS = 1_000_000.0
 
@@ -109,6 +112,8 @@ class NetFTSensor:
         """Open the socket, start the stream, and wait for the first record."""
         if self._socket is not None:
             return
+        # A new stream: the box numbers its records from 1 again after a start request.
+        self._last, self._rdt_sequence = None, None
         try:
             sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             sock.connect((self.host, self.port))
@@ -129,7 +134,7 @@ class NetFTSensor:
                     )
                 sock.settimeout(left)
                 try:
-                    self._take(sock.recv(RECORD.size * 8))
+                    self._take(sock.recv(MAX_DATAGRAM))
                 except TimeoutError:
                     continue
                 except OSError as exc:  # e.g. ICMP port unreachable from a host without the box
@@ -161,7 +166,7 @@ class NetFTSensor:
         sock = self._require()
         while True:
             try:
-                data = sock.recv(RECORD.size * 8)
+                data = sock.recv(MAX_DATAGRAM)
             except BlockingIOError:
                 break
             except OSError as exc:

@@ -10,9 +10,10 @@ file (it writes nothing; ``dkmp import-bag`` hands its result to the atomic
    each topic's stamps (order, clock jumps);
 4. the bag is cut into demonstrations (trigger presses or time ranges); each is resampled onto
    one clock in the base frame (gaps inside it are clock jumps; an empty one is skipped, logged);
-5. pass two picks, for each demonstration, the image and point cloud stamped nearest its start
-   within the ``[snapshot]`` window (2 s before to 0.5 s after, by default) and after the previous
-   demonstration's end, decoding only those (which ones goes into the provenance);
+5. pass two picks, for each demonstration, the image and point cloud within the ``[snapshot]``
+   window (2 s before to 0.5 s after its start, by default) and after the previous
+   demonstration's end: the last before the start, else the first after it; it decodes only
+   those (which ones goes into the provenance);
 6. every demonstration is validated, and the provenance goes into the set's metadata.
 
 ``rosbags`` is imported here only inside functions, so importing this module is cheap.
@@ -393,10 +394,12 @@ def _segments(rec: _Recorded, tmap: TopicMap, clock: BagClock, bag: Path) -> lis
 def _read_snapshots(
     session: _Session, topic: str, starts: np.ndarray, earliest: np.ndarray
 ) -> list[tuple[int, Any] | None]:
-    """For each start (ns), the ``(stamp, message)`` of the message of ``topic`` stamped nearest
-    it within the map's ``[snapshot]`` window (``before`` s before to ``after`` s after; of two
-    as near, the earlier) and not before ``earliest`` (the previous demonstration's end), or
-    None. Only the chosen messages are deserialised: a bag's clouds are large."""
+    """For each start (ns), the ``(stamp, message)`` of the message of ``topic`` within the
+    map's ``[snapshot]`` window (``before`` s before to ``after`` s after it) and not before
+    ``earliest`` (the previous demonstration's end): the last one at or before the start (the
+    scene before the pull), else the first one after it (a snapshot triggered by the press);
+    None if there is none. Only the chosen messages are deserialised: a bag's clouds are
+    large."""
     tmap = session.tmap
     low = np.maximum(starts - int(round(tmap.snapshot.before * NS)), earliest)
     high = starts + int(round(tmap.snapshot.after * NS))
@@ -410,7 +413,9 @@ def _read_snapshots(
         stamp = m.header_stamp_ns(raw) if tmap.stamps == "header" else received
         stamps.append(stamp)
         for d in np.flatnonzero((low <= stamp) & (stamp <= high)):
-            key = (abs(stamp - int(starts[d])), stamp)
+            # At or before the start, the latest first; after it, the earliest first.
+            offset = stamp - int(starts[d])
+            key = (0, -offset) if offset <= 0 else (1, offset)
             if key < best[d]:
                 best[d], chosen[d] = key, (stamp, index, raw)
     order_stamps(np.array(stamps, dtype=np.int64), topic, tmap.checks, session.clock)

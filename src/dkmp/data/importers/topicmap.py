@@ -116,10 +116,10 @@ class DemoSpec:
 
 @dataclass(frozen=True)
 class SnapshotSpec:
-    """Which image and cloud belong to a demonstration: the message stamped nearest its start
-    within ``before`` seconds before and ``after`` seconds after it (a camera snapshot taken
-    just after the pedal press belongs to that demonstration), and never one stamped before the
-    previous demonstration's end."""
+    """Which image and cloud belong to a demonstration: within ``before`` seconds before and
+    ``after`` seconds after its start, the last one at or before the start (the scene before the
+    pull), else the first one after it (a snapshot taken at the pedal press belongs to that
+    demonstration); never one stamped before the previous demonstration's end."""
 
     before: float
     after: float

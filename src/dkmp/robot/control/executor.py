@@ -26,8 +26,9 @@ What one call of :meth:`Executor.execute` does, in order:
 4. **Stops** at the first of: the force reaching the limit (``force_limit``, the normal end),
    the end of the extension below the limit (``extension_end``), the trigger taken back
    (``operator_stop``), or a fault (``fault``, with its kind): a stale (old, or not newer
-   than the last), future-stamped, non-finite, spiking or implausible force reading, a force
-   that does not rise along the pull after ``rise_after`` of path, a deviation of the measured
+   than the last), future-stamped, non-finite, spiking or implausible force reading, one
+   frozen to the last bit over ``frozen_after`` of path, a force that does not rise along the
+   pull after ``rise_after`` of path, a deviation of the measured
    from the commanded tool position, a target or position outside the workspace, travel
    beyond ``max_travel`` from the start, a joint-limit approach or other robot fault, or a
    lost robot (any error of the robot interface).  Every stop is a safe hold: the robot keeps
