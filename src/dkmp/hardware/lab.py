@@ -39,7 +39,6 @@ sensor.  Simplified: this module reads and checks the file and builds the force 
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -299,12 +298,4 @@ def parse_lab(content: dict[str, Any], path: Path) -> LabSetup:
 def load_lab(path: str | Path) -> LabSetup:
     """Read and validate the lab file at ``path`` (TOML); see :func:`parse_lab`."""
     path = Path(path)
-    try:
-        content = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such lab file") from None
-    except (UnicodeDecodeError, IsADirectoryError) as exc:
-        raise InputError(f"{path}: not a readable TOML file ({exc})") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise InputError(f"{path}: not valid TOML ({exc})") from None
-    return parse_lab(content, path)
+    return parse_lab(v.read_toml(path, "lab"), path)

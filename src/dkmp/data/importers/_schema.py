@@ -73,6 +73,21 @@ class Table:
         return Table(self.file, self.data[key], self.name(key), keys)
 
 
+def read_toml(path: Path, what: str) -> dict[str, Any]:
+    """The parsed TOML file at ``path``; a missing, unreadable or malformed one is an
+    :class:`InputError` naming the file (``what`` says which kind: "topic map", "lab")."""
+    import tomllib
+
+    try:
+        return tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise InputError(f"{path}: no such {what} file") from None
+    except (UnicodeDecodeError, IsADirectoryError) as exc:
+        raise InputError(f"{path}: not a readable TOML file ({exc})") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(f"{path}: not valid TOML ({exc})") from None
+
+
 def kind_of(value: object) -> str:
     """A reader's word for the kind of a parsed TOML/JSON value."""
     kinds = {dict: "a table", list: "an array", str: "a text", bool: "a boolean"}

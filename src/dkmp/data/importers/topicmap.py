@@ -27,7 +27,6 @@ file and the key, so a typo never passes silently.
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -373,12 +372,4 @@ def load_topic_map(path: str | Path) -> TopicMap:
         the file and the key).
     """
     path = Path(path)
-    try:
-        content = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such topic map file") from None
-    except (UnicodeDecodeError, IsADirectoryError) as exc:
-        raise InputError(f"{path}: not a readable TOML file ({exc})") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise InputError(f"{path}: not valid TOML ({exc})") from None
-    return parse_topic_map(content, path)
+    return parse_topic_map(v.read_toml(path, "topic map"), path)
